@@ -1,0 +1,27 @@
+"""estimator: the paper's observers as a library (no I/O, no clock, no CAN).
+
+Glossary (paper symbols, meaning, SI unit)::
+
+    x_b, xd_b    body position / velocity at the corner             m, m/s
+    x_w, xd_w    wheel (carrier) position / velocity                 m, m/s
+    x_g          ground height under the tire (road state)          m
+    xd_o         obstacle vertical velocity input (eq. 12)          m/s
+    v            vehicle speed                                       m/s
+    i_wb         transmission ratio i_a + i_b (x_w - x_b) (eq. 1)    -
+    F_s          spring force k_b i_wb^2 (x_w - x_b)                 N
+    F_d          damper force i_wb F_d,map(i_wb (xd_w - xd_b)) (eq. 9)  N
+    F_f          friction force i_wb F_f,const tanh(.) (eq. 10)      N
+    F_st, F_dt   tire stiffness / damping force                      N
+    z_d          damper deflection i_wb (x_b - x_w) (eq. 11)         m
+    y            measurements [xdd_b, xdd_w, z_d]                    m/s^2, m/s^2, m
+    Q, R         process / measurement noise covariance              (state / measurement units)^2
+    S_x          lower Cholesky factor of the state covariance P = S_x S_x^T
+    T_s          sample time (4 ms)                                  s
+
+Shapes: one corner's state is ``(5,)``; a bank of corners is ``(n_corner, 5)``, corner axis first.
+Time, when it appears, is float seconds.
+"""
+
+from estimator.params import CORNERS, EstimatorConfig, Geometry, VehicleParams
+
+__all__ = ["CORNERS", "EstimatorConfig", "Geometry", "VehicleParams"]

@@ -1,0 +1,126 @@
+"""The nonlinear quarter-vehicle model of the paper (sections 3.2 and 4.1), pure NumPy.
+
+State (paper eq. 2, DESIGN.md section 3), deviations from static equilibrium, up positive::
+
+    x = [x_b, xd_b, x_w, xd_w, x_g]      m, m/s, m, m/s, m
+
+Inputs ``u = (v, xd_o)``: vehicle speed v (m/s) and obstacle velocity xd_o (m/s, eq. 12; zero for
+the plain SR-UKF). Measurements (eq. 11)::
+
+    y = [xdd_b, xdd_w, z_d]              m/s^2, m/s^2, m
+
+Every function takes ``x`` of shape ``(..., 5)`` (a state or a stack of sigma points) and a
+:class:`~estimator.params.VehicleParams`; it is the reference the compiled kernels are tested
+against, and the model the FMU backend must reproduce.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from estimator.params import GRAVITY, VehicleParams
+
+# State indices (paper eq. 2), units in the comment.
+X_B = 0  # body position, m
+XD_B = 1  # body velocity, m/s
+X_W = 2  # wheel position, m
+XD_W = 3  # wheel velocity, m/s
+X_G = 4  # ground (road) height under the tire, m
+N_X = 5
+STATE_NAMES = ("x_b", "xd_b", "x_w", "xd_w", "x_g")
+
+# Measurement indices (paper eq. 5 / 11).
+Y_ACC_B = 0  # body vertical acceleration, m/s^2
+Y_ACC_W = 1  # wheel-carrier vertical acceleration, m/s^2
+Y_Z_D = 2  # damper deflection, m
+N_Y = 3
+MEASUREMENT_NAMES = ("acc_b", "acc_w", "z_d")
+
+Array = NDArray[np.float64]
+
+
+def damper_map(v_d: Array | float, p: VehicleParams) -> Array:
+    """F_d,map(v_d): linear interpolation between the characteristic points, the end segments
+    extended linearly (DESIGN.md section 3). v_d > 0 in compression."""
+    xp = np.asarray(p.damper_velocity, dtype=float)
+    fp = np.asarray(p.damper_force, dtype=float)
+    v_d = np.asarray(v_d, dtype=float)
+    f = np.interp(v_d, xp, fp)
+    lo_slope = (fp[1] - fp[0]) / (xp[1] - xp[0])
+    hi_slope = (fp[-1] - fp[-2]) / (xp[-1] - xp[-2])
+    f = np.where(v_d < xp[0], fp[0] + lo_slope * (v_d - xp[0]), f)
+    return np.where(v_d > xp[-1], fp[-1] + hi_slope * (v_d - xp[-1]), f)
+
+
+def transmission_ratio(x: Array, p: VehicleParams) -> Array:
+    """i_wb(x) = i_a + i_b (x_w - x_b)   (eq. 1)."""
+    return p.transmission_ratio + p.transmission_slope * (x[..., X_W] - x[..., X_B])
+
+
+def suspension_forces(x: Array, p: VehicleParams) -> tuple[Array, Array, Array]:
+    """(F_s, F_d, F_f) acting on the body, up positive (eq. 6, 9, 10)."""
+    dx = x[..., X_W] - x[..., X_B]
+    dv = x[..., XD_W] - x[..., XD_B]
+    i_wb = p.transmission_ratio + p.transmission_slope * dx  # eq. 1
+    F_s = p.spring_stiffness * i_wb**2 * dx  # eq. 6
+    F_d = i_wb * damper_map(i_wb * dv, p)  # eq. 9
+    F_f = i_wb * p.friction_force * np.tanh(dv / p.friction_epsilon)  # eq. 10
+    return F_s, F_d, F_f
+
+
+def road_rate(x: Array, v: float, xd_o: Array | float, p: VehicleParams) -> Array:
+    """xd_g = -beta v x_g + xd_o   (eq. 8, with the obstacle input of eq. 12)."""
+    return -p.road_beta * v * x[..., X_G] + xd_o
+
+
+def derivatives(x: Array, v: float, xd_o: Array | float, p: VehicleParams) -> Array:
+    """dx/dt of the quarter-car (eq. 6 / 12 as cleaned up in DESIGN.md section 3)."""
+    x = np.asarray(x, dtype=float)
+    F_s, F_d, F_f = suspension_forces(x, p)
+    xd_g = road_rate(x, v, xd_o, p)
+    F_st = p.tire_stiffness * (x[..., X_G] - x[..., X_W])  # eq. 6
+    F_dt = p.tire_damping * (xd_g - x[..., XD_W])  # eq. 6
+    dx = np.empty_like(x)
+    dx[..., X_B] = x[..., XD_B]
+    dx[..., XD_B] = (F_s + F_d + F_f) / p.body_mass
+    dx[..., X_W] = x[..., XD_W]
+    dx[..., XD_W] = (-F_s - F_d + F_st + F_dt - F_f) / p.wheel_mass
+    dx[..., X_G] = xd_g
+    return dx
+
+
+def measurements(x: Array, v: float, xd_o: Array | float, p: VehicleParams) -> Array:
+    """y = [xdd_b, xdd_w, z_d] with z_d = i_wb (x_b - x_w)   (eq. 11)."""
+    x = np.asarray(x, dtype=float)
+    dx = derivatives(x, v, xd_o, p)
+    y = np.empty(x.shape[:-1] + (N_Y,))
+    y[..., Y_ACC_B] = dx[..., XD_B]
+    y[..., Y_ACC_W] = dx[..., XD_W]
+    y[..., Y_Z_D] = transmission_ratio(x, p) * (x[..., X_B] - x[..., X_W])
+    return y
+
+
+def tire_force(x: Array, v: float, xd_o: Array | float, p: VehicleParams) -> Array:
+    """Total vertical tire contact force, N: (m_b + m_w) g + k_w (x_g - x_w) + d_w (xd_g - xd_w),
+    zero when the tire is off the ground (DESIGN.md section 3)."""
+    x = np.asarray(x, dtype=float)
+    xd_g = road_rate(x, v, xd_o, p)
+    F = ((p.body_mass + p.wheel_mass) * GRAVITY
+         + p.tire_stiffness * (x[..., X_G] - x[..., X_W])
+         + p.tire_damping * (xd_g - x[..., XD_W]))
+    return np.maximum(F, 0.0)
+
+
+def rk4_step(x: Array, v: float, xd_o: Array | float, p: VehicleParams, dt: float,
+             substeps: int = 1) -> Array:
+    """One sample step by classic Runge-Kutta 4 with the inputs held (paper section 4)."""
+    h = dt / substeps
+    x = np.asarray(x, dtype=float)
+    for _ in range(substeps):
+        k1 = derivatives(x, v, xd_o, p)
+        k2 = derivatives(x + 0.5 * h * k1, v, xd_o, p)
+        k3 = derivatives(x + 0.5 * h * k2, v, xd_o, p)
+        k4 = derivatives(x + h * k3, v, xd_o, p)
+        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return x

@@ -1,0 +1,54 @@
+"""``vdyn bench``: the performance figures of vdyn as one JSON object.
+
+Each section is a function ``run(args) -> dict`` in the package that owns the code it measures;
+a section reports absolute figures and ratios against a baseline measured in the same run (the
+machines are shared and noisy, so ratios are what can be compared). Not a test module.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+from typing import Any
+
+# name -> "module:function"; order is the order of the output
+SECTIONS: dict[str, str] = {
+    "estimator": "estimator.benchmark:run",
+    "bus": "gateway.benchmark:run",
+    "fmu": "estimator.fmu.benchmark:run",
+    "gateway": "hil.live_bench:run",
+}
+
+
+def _run_section(name: str, args: argparse.Namespace) -> dict[str, Any]:
+    module, func = SECTIONS[name].split(":")
+    return getattr(importlib.import_module(module), func)(args)
+
+
+def run(args: argparse.Namespace) -> int:
+    names = args.only or list(SECTIONS)
+    result: dict[str, Any] = {}
+    for name in names:
+        if name not in SECTIONS:
+            print(f'vdyn bench: unknown section "{name}" (known: {", ".join(SECTIONS)})',
+                  file=sys.stderr)
+            return 2
+        print(f"vdyn bench: {name} ...", file=sys.stderr, flush=True)
+        result.update(_run_section(name, args))
+    if args.json:
+        print(json.dumps(result, indent=2, sort_keys=False))
+    else:
+        for key, value in result.items():
+            print(f"{key}: {json.dumps(value)}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench", help="performance figures (µs per cycle, ratios to baselines)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--only", nargs="+", metavar="SECTION",
+                   help=f"run only these sections ({', '.join(SECTIONS)})")
+    p.add_argument("--quick", action="store_true", help="fewer repetitions (for tests)")
+    p.set_defaults(func=run)

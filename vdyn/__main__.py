@@ -1,0 +1,5 @@
+import sys
+
+from vdyn.cli import main
+
+sys.exit(main())

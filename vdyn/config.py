@@ -1,0 +1,172 @@
+"""One TOML file configures vdyn (DESIGN.md section 4).
+
+Each table is a frozen dataclass; every key has a default, so a file holds only what it changes.
+:func:`load_config` reads the file as a list of ``_load_*`` steps; an unknown key, a wrong type
+or an out-of-range value raises :class:`~vdyn.errors.ConfigError` naming the file and the key::
+
+    gateway.toml: key "vehicle.FL.body_mass" must be a positive number, not -1.0
+
+Tables: ``[can]`` (passed to ``can.Bus``; any python-can keyword), ``[estimator]``,
+``[vehicle]`` with ``[vehicle.FL]`` ... overrides and ``[vehicle.geometry]``, ``[zenoh]``.
+A package that needs more keys adds a dataclass here and a field on :class:`Config`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from estimator.params import CORNERS, EstimatorConfig, Geometry, VehicleParams
+from vdyn.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class ZenohConfig:
+    """Monitoring over Zenoh (DESIGN.md section 6). Scouting is always off: endpoints are
+    explicit, and the defaults stay on loopback."""
+
+    enabled: bool = True
+    mode: str = "peer"
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    connect: tuple[str, ...] = ()
+    key_prefix: str = "vdyn/romo"
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("peer", "client", "router"):
+            raise ConfigError(f'key "mode" must be peer, client or router, not "{self.mode}"',
+                              "mode")
+        if not self.key_prefix or self.key_prefix.startswith("/") or self.key_prefix.endswith("/"):
+            raise ConfigError(f'key "key_prefix" is not a Zenoh key expression: '
+                              f'"{self.key_prefix}"', "key_prefix")
+
+
+DEFAULT_CAN: Mapping[str, Any] = {"interface": "socketcan", "channel": "can0", "bitrate": 1000000}
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole configuration. ``corners`` holds the four corners' parameters (FL FR RL RR),
+    ``vehicle`` the common table they start from."""
+
+    can: Mapping[str, Any] = field(default_factory=lambda: dict(DEFAULT_CAN))
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    corners: tuple[VehicleParams, ...] = field(
+        default_factory=lambda: tuple(VehicleParams() for _ in CORNERS))
+    geometry: Geometry = field(default_factory=Geometry)
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    source: str = "<defaults>"
+
+
+# --- generic table -> dataclass ---------------------------------------------------------------
+
+def _convert(value: Any, tp: Any, key: str) -> Any:
+    origin = typing.get_origin(tp)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f'key "{key}" must be true or false, not {value!r}', key)
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f'key "{key}" must be an integer, not {value!r}', key)
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f'key "{key}" must be a number, not {value!r}', key)
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f'key "{key}" must be a string, not {value!r}', key)
+        return value
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f'key "{key}" must be an array, not {value!r}', key)
+        args = typing.get_args(tp)
+        item = args[0] if len(args) == 2 and args[1] is Ellipsis else None
+        if item is None and len(args) != len(value):
+            raise ConfigError(f'key "{key}" must have {len(args)} entries, not {len(value)}',
+                              key)
+        return tuple(_convert(v, item if item is not None else args[k], f"{key}[{k}]")
+                     for k, v in enumerate(value))
+    raise ConfigError(f'key "{key}" has a type vdyn cannot read ({tp})', key)
+
+
+def from_table(cls: type, table: Mapping[str, Any], prefix: str = "",
+               base: Any = None) -> Any:
+    """Build the frozen dataclass ``cls`` from a TOML table; keys missing from the table come
+    from ``base`` (an instance) or the defaults. Errors name ``prefix.key``."""
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    where = f"{prefix}." if prefix else ""
+    for key in table:
+        if key not in names:
+            known = ", ".join(sorted(names))
+            raise ConfigError(f'unknown key "{where}{key}" (known: {known})', f"{where}{key}")
+    values = {k: _convert(v, hints[k], f"{where}{k}") for k, v in table.items()}
+    try:
+        return dataclasses.replace(base, **values) if base is not None else cls(**values)
+    except ConfigError as err:
+        key = f"{where}{err.key}" if err.key else prefix
+        raise ConfigError(str(err).replace(f'"{err.key}"', f'"{key}"', 1), key) from err
+
+
+# --- the file ---------------------------------------------------------------------------------
+
+_TABLES = ("can", "estimator", "vehicle", "zenoh")
+
+
+def _load_can(doc: Mapping[str, Any]) -> dict[str, Any]:
+    table = doc.get("can", {})
+    if not isinstance(table, Mapping):
+        raise ConfigError('"can" must be a table', "can")
+    can = dict(DEFAULT_CAN)
+    can.update(table)
+    return can
+
+
+def _load_vehicle(doc: Mapping[str, Any]) -> tuple[VehicleParams, tuple[VehicleParams, ...],
+                                                   Geometry]:
+    table = dict(doc.get("vehicle", {}))
+    geometry = from_table(Geometry, table.pop("geometry", {}), "vehicle.geometry")
+    overrides = {c: table.pop(c) for c in CORNERS if c in table}
+    base = from_table(VehicleParams, table, "vehicle")
+    corners = tuple(from_table(VehicleParams, overrides.get(c, {}), f"vehicle.{c}", base=base)
+                    for c in CORNERS)
+    return base, corners, geometry
+
+
+def config_from_dict(doc: Mapping[str, Any], source: str = "<dict>") -> Config:
+    """A :class:`Config` from an already parsed document (a dict shaped like the TOML file)."""
+    try:
+        for key in doc:
+            if key not in _TABLES:
+                raise ConfigError(f'unknown table "{key}" (known: {", ".join(_TABLES)})', key)
+        can = _load_can(doc)
+        estimator = from_table(EstimatorConfig, doc.get("estimator", {}), "estimator")
+        vehicle, corners, geometry = _load_vehicle(doc)
+        zenoh = from_table(ZenohConfig, doc.get("zenoh", {}), "zenoh")
+    except ConfigError as err:
+        raise ConfigError(f"{source}: {err}", err.key) from err
+    return Config(can=can, estimator=estimator, vehicle=vehicle, corners=corners,
+                  geometry=geometry, zenoh=zenoh, source=source)
+
+
+def load_config(path: str | Path | None) -> Config:
+    """Read a TOML configuration file; ``None`` gives the defaults."""
+    if path is None:
+        return Config()
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read the configuration: {err.strerror}") from err
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: not valid TOML: {err}") from err
+    return config_from_dict(doc, str(path))

@@ -1,0 +1,55 @@
+"""The exception tree of vdyn.
+
+::
+
+    VdynError
+     +-- ConfigError          a bad configuration file or key (exit code 2)
+     +-- EstimatorError       estimator/: model, parameters, filters
+     |    +-- FmuError        estimator/fmu: an FMU that cannot serve as the model
+     +-- GatewayError         gateway/: bus, codec, service
+     |    +-- DbcError        the DBC file does not fit the bus contract
+     |    +-- LogFormatError  an input that is not a CAN log python-can reads
+     +-- HilError             hil/: the simulated world
+
+Messages name the file, key or signal they are about, in cantools' style:
+``gateway.toml: key "estimator.kind" must be one of ...``. In the 4 ms hot path a bad
+frame is a counted status, never an exception.
+"""
+
+from __future__ import annotations
+
+
+class VdynError(Exception):
+    """Root of every error vdyn raises on purpose."""
+
+
+class ConfigError(VdynError, ValueError):
+    """A configuration value or key is wrong; ``key`` is its dotted name (``vehicle.body_mass``)."""
+
+    def __init__(self, message: str, key: str | None = None) -> None:
+        super().__init__(message)
+        self.key = key
+
+
+class EstimatorError(VdynError):
+    """Raised by estimator/."""
+
+
+class FmuError(EstimatorError):
+    """An FMU that cannot serve as the prediction model (wrong kind, version, variables...)."""
+
+
+class GatewayError(VdynError):
+    """Raised by gateway/."""
+
+
+class DbcError(GatewayError):
+    """The DBC file does not satisfy the bus contract (DESIGN.md section 2)."""
+
+
+class LogFormatError(GatewayError):
+    """An input file that is not a CAN log python-can can read."""
+
+
+class HilError(VdynError):
+    """Raised by hil/."""
