@@ -43,10 +43,13 @@ def test_equations_by_hand(xs, v, xo):
 
 
 def test_rk4_is_fourth_order():
+    # a smooth model (map kinks and the stiff tanh would spoil the order)
+    p = VehicleParams(damper_velocity=(-1.0, 1.0), damper_force=(-2000.0, 2000.0),
+                      friction_force=0.0)
     x0 = np.array([0.01, 0.0, -0.02, 0.3, 0.0])
-    ref = qc.rk4_step(x0, 10.0, 0.0, P, 0.004, substeps=64)
-    e1 = np.abs(qc.rk4_step(x0, 10.0, 0.0, P, 0.004, substeps=2) - ref).max()
-    e2 = np.abs(qc.rk4_step(x0, 10.0, 0.0, P, 0.004, substeps=4) - ref).max()
+    ref = qc.rk4_step(x0, 10.0, 0.0, p, 0.004, substeps=64)
+    e1 = np.abs(qc.rk4_step(x0, 10.0, 0.0, p, 0.004, substeps=1) - ref).max()
+    e2 = np.abs(qc.rk4_step(x0, 10.0, 0.0, p, 0.004, substeps=2) - ref).max()
     assert 8.0 < e1 / e2 < 40.0  # ~16 for a 4th-order method
 
 
