@@ -115,12 +115,6 @@ def tire_force(x: Array, v: float, xd_o: Array | float, p: VehicleParams) -> Arr
 def rk4_step(x: Array, v: float, xd_o: Array | float, p: VehicleParams, dt: float,
              substeps: int = 1) -> Array:
     """One sample step by classic Runge-Kutta 4 with the inputs held (paper section 4)."""
-    h = dt / substeps
-    x = np.asarray(x, dtype=float)
-    for _ in range(substeps):
-        k1 = derivatives(x, v, xd_o, p)
-        k2 = derivatives(x + 0.5 * h * k1, v, xd_o, p)
-        k3 = derivatives(x + 0.5 * h * k2, v, xd_o, p)
-        k4 = derivatives(x + h * k3, v, xd_o, p)
-        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return x
+    from estimator.model import NativeModel, rk4
+
+    return rk4(NativeModel(p), x, v, xd_o, dt, substeps)

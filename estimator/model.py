@@ -1,0 +1,60 @@
+"""The prediction model as the filters see it: one corner, continuous time, integrated by RK4.
+
+A model backend is anything with the :class:`PredictionModel` methods; the filters in
+``srukf.py`` / ``ekf.py`` (NumPy reference path) call only these, so the native quarter car and
+an FMU (``estimator/fmu``) are interchangeable. The compiled bank (``kernels.py``) inlines the
+native model instead and is tested against :class:`NativeModel`.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+from estimator import quarter_car as qc
+from estimator.params import VehicleParams
+
+Array = qc.Array
+
+
+class PredictionModel(Protocol):
+    """One corner's model. ``x`` has shape ``(..., 5)``; ``v`` vehicle speed (m/s), ``xd_o``
+    obstacle velocity input (m/s, eq. 12)."""
+
+    params: VehicleParams
+
+    def derivatives(self, x: Array, v: float, xd_o: float) -> Array:
+        """dx/dt, shape of ``x`` (paper eq. 6/12)."""
+        ...
+
+    def measurements(self, x: Array, v: float, xd_o: float) -> Array:
+        """y = [xdd_b, xdd_w, z_d], shape ``(..., 3)`` (paper eq. 11)."""
+        ...
+
+
+class NativeModel:
+    """The quarter car of :mod:`estimator.quarter_car` as a :class:`PredictionModel`."""
+
+    def __init__(self, params: VehicleParams) -> None:
+        self.params = params
+
+    def derivatives(self, x: Array, v: float, xd_o: float) -> Array:
+        return qc.derivatives(x, v, xd_o, self.params)
+
+    def measurements(self, x: Array, v: float, xd_o: float) -> Array:
+        return qc.measurements(x, v, xd_o, self.params)
+
+
+def rk4(model: PredictionModel, x: Array, v: float, xd_o: float, dt: float,
+        substeps: int = 1) -> Array:
+    """x(t + dt) by classic Runge-Kutta 4, inputs held over the step (paper section 4)."""
+    h = dt / substeps
+    x = np.asarray(x, dtype=float)
+    for _ in range(substeps):
+        k1 = model.derivatives(x, v, xd_o)
+        k2 = model.derivatives(x + 0.5 * h * k1, v, xd_o)
+        k3 = model.derivatives(x + 0.5 * h * k2, v, xd_o)
+        k4 = model.derivatives(x + h * k3, v, xd_o)
+        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return x
