@@ -45,6 +45,38 @@ class ZenohConfig:
                               f'"{self.key_prefix}"', "key_prefix")
 
 
+@dataclass(frozen=True)
+class GatewayConfig:
+    """The live shell of ``vdyn gateway`` (real-time options, watchdog, reconnection).
+
+    ``affinity``: CPUs to pin the process to (empty: leave as is); ``priority``: SCHED_FIFO
+    priority 1..99 (0: normal scheduling); ``lock_memory``: mlockall. Each is applied when
+    permitted and reported (harmless otherwise). ``stale_after``: seconds without a completed
+    cycle after which the service is unhealthy (no WATCHDOG=1, status INVALID);
+    ``reconnect_min``/``reconnect_max``: backoff bounds (s) when the bus is lost;
+    ``status_period``: seconds between two Zenoh status messages."""
+
+    affinity: tuple[int, ...] = ()
+    priority: int = 0
+    lock_memory: bool = False
+    stale_after: float = 0.5
+    reconnect_min: float = 0.05
+    reconnect_max: float = 0.5
+    status_period: float = 0.5
+
+    def __post_init__(self) -> None:
+        if any(c < 0 for c in self.affinity):
+            raise ConfigError('key "affinity" must list CPU numbers >= 0', "affinity")
+        if not 0 <= self.priority <= 99:
+            raise ConfigError(f'key "priority" must be 0..99, not {self.priority}', "priority")
+        for key in ("stale_after", "reconnect_min", "reconnect_max", "status_period"):
+            if not getattr(self, key) > 0:
+                raise ConfigError(f'key "{key}" must be a positive number, not '
+                                  f'{getattr(self, key)}', key)
+        if self.reconnect_max < self.reconnect_min:
+            raise ConfigError('key "reconnect_max" must be >= reconnect_min', "reconnect_max")
+
+
 DEFAULT_CAN: Mapping[str, Any] = {"interface": "socketcan", "channel": "can0", "bitrate": 1000000}
 
 
@@ -60,6 +92,7 @@ class Config:
         default_factory=lambda: tuple(VehicleParams() for _ in CORNERS))
     geometry: Geometry = field(default_factory=Geometry)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    gateway: GatewayConfig = field(default_factory=GatewayConfig)
     source: str = "<defaults>"
 
 
@@ -117,7 +150,7 @@ def from_table(cls: type, table: Mapping[str, Any], prefix: str = "",
 
 # --- the file ---------------------------------------------------------------------------------
 
-_TABLES = ("can", "estimator", "vehicle", "zenoh")
+_TABLES = ("can", "estimator", "vehicle", "zenoh", "gateway")
 
 
 def _load_can(doc: Mapping[str, Any]) -> dict[str, Any]:
@@ -150,10 +183,11 @@ def config_from_dict(doc: Mapping[str, Any], source: str = "<dict>") -> Config:
         estimator = from_table(EstimatorConfig, doc.get("estimator", {}), "estimator")
         vehicle, corners, geometry = _load_vehicle(doc)
         zenoh = from_table(ZenohConfig, doc.get("zenoh", {}), "zenoh")
+        gateway = from_table(GatewayConfig, doc.get("gateway", {}), "gateway")
     except ConfigError as err:
         raise ConfigError(f"{source}: {err}", err.key) from err
     return Config(can=can, estimator=estimator, vehicle=vehicle, corners=corners,
-                  geometry=geometry, zenoh=zenoh, source=source)
+                  geometry=geometry, zenoh=zenoh, gateway=gateway, source=source)
 
 
 def load_config(path: str | Path | None) -> Config:

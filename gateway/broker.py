@@ -1,0 +1,84 @@
+"""``vdyn broker``: a virtual CAN bus shared between processes on this machine (DESIGN.md §7).
+
+The kernels that build and test vdyn have no SocketCAN, so multi-process bus tests run over
+python-can-remote: a websocket server that opens python-can's ``virtual`` interface once per
+client, all on one channel, so every client sees every other client's frames. Clients use::
+
+    [can]
+    interface = "remote"
+    channel = "ws://127.0.0.1:54701/"
+    preserve_timestamps = true
+
+The broker binds **127.0.0.1 only** (python-can-remote's default is 0.0.0.0): it is a test tool
+with no authentication and must never be reachable from another machine. It prints its URL on
+the first line of stdout, then serves until SIGTERM/SIGINT.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+from typing import Any
+
+from vdyn.errors import GatewayError
+
+HOST = "127.0.0.1"
+DEFAULT_PORT = 54701
+CHANNEL = "vdyn"
+
+
+class BrokerError(GatewayError):
+    """The broker cannot start (port taken, python-can-remote missing)."""
+
+
+def make_server(port: int = DEFAULT_PORT, channel: str = CHANNEL) -> Any:
+    """A python-can-remote server on ``127.0.0.1:port`` (0 = any free port) serving the
+    ``virtual`` interface on ``channel``. The caller runs ``serve_forever`` and closes it."""
+    try:
+        from can_remote import RemoteServer
+    except ImportError as err:
+        raise BrokerError("the broker needs python-can-remote (pip install 'vdyn[lab]')") from err
+    logging.getLogger("can_remote").setLevel(logging.WARNING)
+    try:
+        # the server forces interface and channel on every client (its config wins)
+        return RemoteServer(HOST, port, bustype="virtual", channel=channel)
+    except OSError as err:
+        raise BrokerError(f"cannot listen on {HOST}:{port}: {err.strerror}") from err
+
+
+def url_of(server: Any) -> str:
+    host, port = server.server_address[:2]
+    return f"ws://{host}:{port}/"
+
+
+def run(args: argparse.Namespace) -> int:
+    server = make_server(args.port, args.channel)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    thread = threading.Thread(target=server.serve_forever, kwargs={"poll_interval": 0.1},
+                              name="broker", daemon=True)
+    thread.start()
+    print(url_of(server), flush=True)
+    try:
+        while not stop.wait(0.5):
+            pass
+    finally:
+        server.shutdown()
+        server.server_close()
+        thread.join(1.0)
+    print(f"vdyn broker: stopped ({len(server.clients)} client(s) still attached)",
+          file=sys.stderr)
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("broker", help="virtual CAN bus between processes on 127.0.0.1 "
+                                      "(python-can-remote; a test tool)")
+    p.add_argument("--port", type=int, default=DEFAULT_PORT,
+                   help=f"TCP port on 127.0.0.1 (default {DEFAULT_PORT}; 0 = any free port)")
+    p.add_argument("--channel", default=CHANNEL, help="virtual channel name (default %(default)s)")
+    p.set_defaults(func=run)
