@@ -1,0 +1,244 @@
+"""The bus contract in code: DBC layouts, encode/decode, AUTOSAR E2E Profile 1, bus load.
+
+The DBC (``dbc/vdyn.dbc``, DESIGN.md section 2) is loaded once with cantools in strict mode and
+checked against the contract (``CRC`` in byte 0, ``Counter`` in the low nibble of byte 1, a
+``GenMsgCycleTime``, little-endian signals). From it every message gets a precomputed bit layout,
+so a frame decodes with one ``int.from_bytes`` and a shift/mask per signal (cantools'
+``decode_message`` builds dicts, choices and checks on every call; see ``vdyn bench``)::
+
+    codec = Codec()
+    msg = codec.encode("WHEEL_FL", {"Accel": 1.5, "DamperDefl": 0.01}, counter=3, timestamp=t)
+    codec.decode(msg)   # {"CRC": ..., "Counter": 3, "Accel": 1.5, "DamperDefl": 0.01}
+
+E2E Profile 1 (``e2e.p01`` of autosar-e2e): CRC-8 over the payload, data ID = CAN identifier,
+data ID mode BOTH; the alive counter runs 0..14 and wraps (15 is invalid in Profile 1).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import can
+import cantools
+from e2e.p01 import E2E_P01_DATAID_BOTH, e2e_p01_check, e2e_p01_protect
+
+from vdyn.errors import DbcError, GatewayError
+
+DEFAULT_DBC = Path(__file__).resolve().parent.parent / "dbc" / "vdyn.dbc"
+COUNTER_MODULO = 15  # Profile 1: counter 0..14, 15 is invalid
+E2E_SIGNALS = ("CRC", "Counter")
+
+
+class EncodeError(GatewayError):
+    """A value that cannot be encoded (not finite, or a signal missing)."""
+
+
+@dataclass(frozen=True)
+class SignalLayout:
+    """One signal: little-endian bit field ``start .. start+length-1`` of the payload."""
+
+    name: str
+    start: int
+    length: int
+    signed: bool
+    scale: float
+    offset: float
+    minimum: float
+    maximum: float
+    unit: str
+
+    @property
+    def raw_min(self) -> int:
+        return -(1 << (self.length - 1)) if self.signed else 0
+
+    @property
+    def raw_max(self) -> int:
+        return (1 << (self.length - 1)) - 1 if self.signed else (1 << self.length) - 1
+
+
+@dataclass(frozen=True)
+class MessageLayout:
+    """One message: identifier, length, cycle time (s) and the payload signals (no CRC/Counter)."""
+
+    name: str
+    frame_id: int
+    length: int
+    cycle_time: float
+    is_extended: bool
+    signals: tuple[SignalLayout, ...]
+    senders: tuple[str, ...]
+
+    def signal(self, name: str) -> SignalLayout:
+        for s in self.signals:
+            if s.name == name:
+                return s
+        raise DbcError(f'message "{self.name}" has no signal "{name}"')
+
+
+def _check_message(path: Path, msg: cantools.database.Message) -> None:
+    names = {s.name: s for s in msg.signals}
+    for want, start, length in (("CRC", 0, 8), ("Counter", 8, 4)):
+        sig = names.get(want)
+        if sig is None:
+            raise DbcError(f'{path}: message "{msg.name}" has no signal "{want}"')
+        if (sig.start, sig.length, sig.byte_order) != (start, length, "little_endian"):
+            raise DbcError(f'{path}: signal "{msg.name}.{want}" must be bits {start}..'
+                           f'{start + length - 1} little endian (E2E Profile 1)')
+    if not msg.cycle_time:
+        raise DbcError(f'{path}: message "{msg.name}" has no GenMsgCycleTime')
+    for sig in msg.signals:
+        if sig.byte_order != "little_endian":
+            raise DbcError(f'{path}: signal "{msg.name}.{sig.name}" must be little endian')
+        if sig.minimum is None or sig.maximum is None:
+            raise DbcError(f'{path}: signal "{msg.name}.{sig.name}" has no range')
+
+
+def _layout(msg: cantools.database.Message) -> MessageLayout:
+    signals = tuple(
+        SignalLayout(s.name, s.start, s.length, s.is_signed, float(s.scale), float(s.offset),
+                     float(s.minimum), float(s.maximum), s.unit or "")
+        for s in msg.signals if s.name not in E2E_SIGNALS)
+    return MessageLayout(msg.name, msg.frame_id, msg.length, msg.cycle_time / 1000.0,
+                         msg.is_extended_frame, signals, tuple(msg.senders))
+
+
+@lru_cache(maxsize=8)
+def load_layouts(path: str | Path = DEFAULT_DBC) -> tuple[MessageLayout, ...]:
+    """Load and check a DBC (strict); the layouts of its messages in file order."""
+    path = Path(path)
+    try:
+        db = cantools.database.load_file(str(path), strict=True)
+    except OSError as err:
+        raise DbcError(f"{path}: cannot read the DBC: {err.strerror}") from err
+    except Exception as err:  # cantools raises several parse/strict errors
+        raise DbcError(f"{path}: not a valid DBC: {err}") from err
+    for msg in db.messages:
+        _check_message(path, msg)
+    return tuple(_layout(m) for m in db.messages)
+
+
+def _compile_decoder(layout: MessageLayout):
+    """A function ``payload int -> tuple of physical values`` in signal order (generated code,
+    one shift/mask/sign-fix per signal)."""
+    terms = []
+    for s in layout.signals:
+        mask = (1 << s.length) - 1
+        raw = f"((v >> {s.start}) & {mask})"
+        if s.signed:
+            sign = 1 << (s.length - 1)
+            raw = f"(({raw} ^ {sign}) - {sign})"
+        terms.append(f"{raw} * {s.scale!r} + {s.offset!r}")
+    src = f"def _decode(v):\n    return ({', '.join(terms)},)\n"
+    scope: dict = {}
+    exec(compile(src, f"<decode {layout.name}>", "exec"), scope)  # noqa: S102 - generated above
+    return scope["_decode"]
+
+
+class Codec:
+    """Encode and decode the frames of the DBC, with E2E Profile 1 protection.
+
+    Parameters
+    ----------
+    dbc : path of the DBC file (default ``dbc/vdyn.dbc``)
+    """
+
+    def __init__(self, dbc: str | Path = DEFAULT_DBC) -> None:
+        self.path = Path(dbc)
+        self.layouts: tuple[MessageLayout, ...] = load_layouts(self.path)
+        self.by_name: dict[str, MessageLayout] = {m.name: m for m in self.layouts}
+        self.by_id: dict[int, MessageLayout] = {m.frame_id: m for m in self.layouts}
+        self._decoders = {m.frame_id: _compile_decoder(m) for m in self.layouts}
+
+    def layout(self, name: str) -> MessageLayout:
+        try:
+            return self.by_name[name]
+        except KeyError:
+            raise DbcError(f'{self.path}: no message "{name}"') from None
+
+    # --- encode ------------------------------------------------------------------------------
+
+    def pack(self, layout: MessageLayout, values: Iterable[float], counter: int) -> bytearray:
+        """Payload of ``layout`` from physical ``values`` (signal order), E2E protected.
+        Values saturate at the raw range of their bit field; they must be finite."""
+        v = counter % COUNTER_MODULO << 8
+        for s, x in zip(layout.signals, values, strict=True):
+            if not math.isfinite(x):
+                raise EncodeError(f'signal "{layout.name}.{s.name}" is not finite: {x!r}')
+            raw = round((x - s.offset) / s.scale)
+            raw = s.raw_min if raw < s.raw_min else s.raw_max if raw > s.raw_max else raw
+            v |= (raw & ((1 << s.length) - 1)) << s.start
+        data = bytearray(v.to_bytes(layout.length, "little"))
+        e2e_p01_protect(data, layout.frame_id, data_id_mode=E2E_P01_DATAID_BOTH,
+                        increment_counter=False)
+        return data
+
+    def encode(self, name: str, signals: Mapping[str, float], counter: int,
+               timestamp: float) -> can.Message:
+        """A protected frame of message ``name``; ``signals`` holds every signal but CRC and
+        Counter (extra keys are refused, so a typo cannot go unnoticed)."""
+        layout = self.layout(name)
+        extra = set(signals) - {s.name for s in layout.signals}
+        if extra:
+            raise EncodeError(f'message "{name}" has no signal "{sorted(extra)[0]}"')
+        try:
+            values = [float(signals[s.name]) for s in layout.signals]
+        except KeyError as err:
+            raise EncodeError(f'signal "{name}.{err.args[0]}" is missing') from None
+        data = self.pack(layout, values, counter)
+        return can.Message(timestamp=timestamp, arbitration_id=layout.frame_id,
+                           is_extended_id=layout.is_extended, dlc=layout.length, data=data)
+
+    # --- decode ------------------------------------------------------------------------------
+
+    def unpack(self, frame_id: int, data: bytes | bytearray) -> tuple[float, ...]:
+        """Physical values (signal order, no CRC/Counter) of a payload of the right length."""
+        return self._decoders[frame_id](int.from_bytes(data, "little"))
+
+    def decode(self, msg: can.Message) -> dict[str, float]:
+        """All signals of a frame by name (``CRC`` and ``Counter`` as ints); no checks beyond
+        the identifier and length: see :mod:`gateway.checks` for the input checks."""
+        layout = self.by_id.get(msg.arbitration_id)
+        if layout is None:
+            raise DbcError(f"{self.path}: no message with identifier 0x{msg.arbitration_id:x}")
+        data = bytes(msg.data)
+        if len(data) < layout.length:
+            raise DbcError(f'message "{layout.name}" needs {layout.length} bytes, '
+                           f"frame has {len(data)}")
+        data = data[:layout.length]
+        out: dict[str, float] = {"CRC": data[0], "Counter": data[1] & 0x0F}
+        out.update(zip((s.name for s in layout.signals), self.unpack(layout.frame_id, data),
+                       strict=True))
+        return out
+
+    @staticmethod
+    def crc_ok(frame_id: int, data: bytes | bytearray) -> bool:
+        """E2E Profile 1 CRC check (data ID = identifier, mode BOTH)."""
+        return e2e_p01_check(bytearray(data), frame_id, data_id_mode=E2E_P01_DATAID_BOTH)
+
+
+# --- bus load ---------------------------------------------------------------------------------
+
+def frame_bits_worst_case(length: int, extended: bool = False) -> int:
+    """Bits on a classic CAN bus of one data frame with worst-case bit stuffing, including the
+    3-bit interframe space: g + 8n + 13 + floor((g + 8n - 1) / 4), g = 34 (11-bit id) or 54
+    (29-bit id) (Davis, Burns, Bril, Lukkien: "CAN schedulability analysis", 2007, eq. 1)."""
+    g = 54 if extended else 34
+    return g + 8 * length + 13 + (g + 8 * length - 1) // 4
+
+
+def bus_load(layouts: Iterable[MessageLayout] | None = None,
+             bitrate: float = 1_000_000.0) -> float:
+    """Fraction (0..1) of the bus the messages take at their cycle times, worst-case stuffing."""
+    if layouts is None:
+        layouts = load_layouts(DEFAULT_DBC)
+    bits_per_s = sum(frame_bits_worst_case(m.length, m.is_extended) / m.cycle_time
+                     for m in layouts)
+    return bits_per_s / bitrate
+
+
+__all__ = ["Codec", "MessageLayout", "SignalLayout", "EncodeError", "load_layouts",
+           "bus_load", "frame_bits_worst_case", "DEFAULT_DBC", "COUNTER_MODULO"]
