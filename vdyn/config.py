@@ -77,6 +77,32 @@ class GatewayConfig:
             raise ConfigError('key "reconnect_max" must be >= reconnect_min', "reconnect_max")
 
 
+@dataclass(frozen=True)
+class SensorConfig:
+    """The simulated vehicle's sensors (``vdyn simulate``/``rig``/``eval``, hil/sensors.py).
+
+    Std devs of the *real* sensor noise (m/s^2, m, rad/s, m/s): smaller than the estimator's
+    ``measurement_noise`` (0.3, 0.2, 0.001 in the paper), which also covers model error.
+    ``jitter``: timestamp jitter (s, uniform in [0, jitter]); ``seed``: default random seed."""
+
+    body_accel_noise: float = 0.05
+    wheel_accel_noise: float = 0.1
+    damper_noise: float = 2e-4
+    rate_noise: float = 0.002
+    speed_noise: float = 0.02
+    jitter: float = 2e-5
+    seed: int = 1
+
+    def __post_init__(self) -> None:
+        for key in ("body_accel_noise", "wheel_accel_noise", "damper_noise", "rate_noise",
+                    "speed_noise", "jitter"):
+            value = getattr(self, key)
+            if not value >= 0:
+                raise ConfigError(f'key "{key}" must be a number >= 0, not {value!r}', key)
+        if self.jitter >= 1e-3:
+            raise ConfigError(f'key "jitter" must be below 1 ms, not {self.jitter}', "jitter")
+
+
 DEFAULT_CAN: Mapping[str, Any] = {"interface": "socketcan", "channel": "can0", "bitrate": 1000000}
 
 
@@ -93,6 +119,7 @@ class Config:
     geometry: Geometry = field(default_factory=Geometry)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     gateway: GatewayConfig = field(default_factory=GatewayConfig)
+    sensors: SensorConfig = field(default_factory=SensorConfig)
     source: str = "<defaults>"
 
 
@@ -150,7 +177,7 @@ def from_table(cls: type, table: Mapping[str, Any], prefix: str = "",
 
 # --- the file ---------------------------------------------------------------------------------
 
-_TABLES = ("can", "estimator", "vehicle", "zenoh", "gateway")
+_TABLES = ("can", "estimator", "vehicle", "zenoh", "gateway", "sensors")
 
 
 def _load_can(doc: Mapping[str, Any]) -> dict[str, Any]:
@@ -184,10 +211,12 @@ def config_from_dict(doc: Mapping[str, Any], source: str = "<dict>") -> Config:
         vehicle, corners, geometry = _load_vehicle(doc)
         zenoh = from_table(ZenohConfig, doc.get("zenoh", {}), "zenoh")
         gateway = from_table(GatewayConfig, doc.get("gateway", {}), "gateway")
+        sensors = from_table(SensorConfig, doc.get("sensors", {}), "sensors")
     except ConfigError as err:
         raise ConfigError(f"{source}: {err}", err.key) from err
     return Config(can=can, estimator=estimator, vehicle=vehicle, corners=corners,
-                  geometry=geometry, zenoh=zenoh, gateway=gateway, source=source)
+                  geometry=geometry, zenoh=zenoh, gateway=gateway, sensors=sensors,
+                  source=source)
 
 
 def load_config(path: str | Path | None) -> Config:
