@@ -1,0 +1,169 @@
+"""Four corners in one call: the estimator bank the gateway steps every 4 ms.
+
+``backend="numba"`` runs the compiled kernels of :mod:`estimator.kernels` (all four corners in
+one call, preallocated work buffers); ``backend="numpy"`` runs four reference filters
+(:class:`~estimator.srukf.SRUKF` / :class:`~estimator.ekf.EKF`). Both apply the same health
+rules (:mod:`estimator.health`) and give the same outputs to rounding. ``models`` (four
+:class:`~estimator.model.PredictionModel`, e.g. FMU-backed) forces the NumPy path.
+
+Example
+-------
+>>> bank = EstimatorBank(config.estimator, config.corners, backend="numba")
+>>> bank.warm_up()
+>>> out = bank.step(y, valid, speed, xd_o)     # y (4, 3), valid (4, 3), speed, xd_o (4,)
+>>> out.body_vel, out.wheel_vel, out.tire_force, out.reset, out.converged
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from estimator import health as hl
+from estimator import quarter_car as qc
+from estimator.ekf import EKF
+from estimator.model import NativeModel, PredictionModel
+from estimator.params import EstimatorConfig, VehicleParams
+from estimator.sigma_points import Array
+from estimator.srukf import SRUKF
+from vdyn.errors import EstimatorError
+
+N_CORNER = 4
+BACKENDS = ("numba", "numpy")
+
+
+@dataclass(frozen=True, slots=True)
+class BankOutput:
+    """One step of the four corners (FL FR RL RR); every array is finite and freshly allocated.
+
+    x (4, 5) states; std (4, 5) their standard deviations; body_vel = x[:, 1], wheel_vel =
+    x[:, 3] (m/s); tire_force (4,) total tire load >= 0 (N); reset (4,) this step reset the
+    corner; nis (4,) normalised innovation squared (0 without measurements or on a reset);
+    converged (4,) the corner ran CONVERGE_TIME without a reset.
+    """
+
+    x: Array
+    std: Array
+    body_vel: Array
+    wheel_vel: Array
+    tire_force: Array
+    reset: np.ndarray
+    nis: Array
+    converged: np.ndarray
+
+
+class EstimatorBank:
+    """The observers of the four corners.
+
+    Parameters
+    ----------
+    config : EstimatorConfig
+        ``kind`` selects "srukf" (xd_o ignored), "srukf_xo" (xd_o enters eq. 12) or "ekf".
+    corners : sequence of 4 VehicleParams
+        Per-corner parameters (FL FR RL RR); they may differ.
+    backend : "numba" | "numpy"
+    models : optional sequence of 4 PredictionModel
+        Prediction models for the SR-UKF (e.g. FMUs); forces ``backend = "numpy"``.
+
+    Notes
+    -----
+    The road model uses |speed| (reversing relaxes the road state like driving forwards).
+    """
+
+    def __init__(self, config: EstimatorConfig, corners: Sequence[VehicleParams],
+                 backend: str = "numba",
+                 models: Sequence[PredictionModel] | None = None) -> None:
+        if backend not in BACKENDS:
+            raise EstimatorError(f'backend must be "numba" or "numpy", not "{backend}"')
+        if len(corners) != N_CORNER:
+            raise EstimatorError(f"the bank needs {N_CORNER} corners, got {len(corners)}")
+        if models is not None:
+            if len(models) != N_CORNER:
+                raise EstimatorError(f"the bank needs {N_CORNER} models, got {len(models)}")
+            if config.kind == "ekf":
+                raise EstimatorError('estimator kind "ekf" uses its own analytic model; a '
+                                     'prediction model (model = "fmu") needs kind "srukf" or '
+                                     '"srukf_xo"')
+            backend = "numpy"
+        self.config = config
+        self.corners = tuple(corners)
+        self.kind = config.kind
+        self.backend = backend
+        self.health = hl.Health(config, N_CORNER)
+        if backend == "numpy":
+            self._filters = self._make_filters(models)
+        else:
+            from estimator.kernels import CompiledBank
+
+            self._compiled = CompiledBank(config, self.corners, self.health)
+
+    def _make_filters(self, models: Sequence[PredictionModel] | None) -> list[SRUKF | EKF]:
+        if self.kind == "ekf":
+            return [EKF(p, self.config) for p in self.corners]
+        ms = models if models is not None else [NativeModel(p) for p in self.corners]
+        return [SRUKF(m, self.config) for m in ms]
+
+    def warm_up(self) -> None:
+        """Compile (numba) and run one dry step; leaves the bank in its reset state."""
+        y = np.zeros((N_CORNER, 3))
+        self.step(y, np.ones((N_CORNER, 3), dtype=bool), 10.0, np.zeros(N_CORNER))
+        self.reset()
+
+    def reset(self, corner: int | None = None) -> None:
+        """Put one corner (index 0..3) or all into the safe state."""
+        for c in range(N_CORNER) if corner is None else (corner,):
+            if self.backend == "numpy":
+                self._filters[c].reset()
+            else:
+                self._compiled.reset(c)
+            self.health.clear(c)
+
+    def step(self, y: Array, valid: np.ndarray, speed: float, xd_o: Array) -> BankOutput:
+        """One sample of all corners: y (4, 3) [acc_b, acc_w, z_d], valid (4, 3) bool, speed
+        m/s, xd_o (4,) obstacle velocity (used by kind "srukf_xo" only)."""
+        y = np.asarray(y, dtype=float)
+        valid = np.asarray(valid, dtype=bool)
+        xd_o = np.asarray(xd_o, dtype=float)
+        v = abs(float(speed))
+        if self.kind != "srukf_xo":
+            xd_o = np.zeros(N_CORNER)  # ignored: a missing obstacle sensor is no fault
+        if self.backend == "numba":
+            return self._compiled.step(y, valid, v, xd_o)
+        return self._step_numpy(y, valid, v, xd_o)
+
+    def _step_numpy(self, y: Array, valid: np.ndarray, v: float, xd_o: Array) -> BankOutput:
+        x = np.empty((N_CORNER, 5))
+        std = np.empty((N_CORNER, 5))
+        tire = np.empty(N_CORNER)
+        nis = np.zeros(N_CORNER)
+        reset = np.zeros(N_CORNER, dtype=bool)
+        for c, f in enumerate(self._filters):
+            if not hl.finite_inputs(y[c], valid[c], v, float(xd_o[c])):
+                cause = hl.CAUSE_INPUT
+            else:
+                n = f.step(y[c], valid[c], v, float(xd_o[c]))
+                ok = f.ok and hl.factor_healthy(f.x, f.S_x, n)
+                cause = self.health.judge(c, ok, n, f.dof)
+                nis[c] = n
+            self.health.record(c, cause)
+            if cause != hl.CAUSE_NONE:
+                f.reset()
+                reset[c] = True
+                nis[c] = 0.0
+            x[c] = f.x
+            std[c] = _std(f)
+            u = 0.0 if reset[c] else float(xd_o[c])
+            tire[c] = qc.tire_force(f.x, v, u, self.corners[c])
+        return BankOutput(x, std, x[:, qc.XD_B].copy(), x[:, qc.XD_W].copy(), tire, reset, nis,
+                          self.health.converged())
+
+
+def _std(f: SRUKF | EKF) -> Array:
+    if isinstance(f, EKF):
+        return np.sqrt(np.maximum(np.diagonal(f.P), 0.0))
+    return np.sqrt(np.sum(f.S_x**2, axis=1))  # sqrt(diag(S S^T))
+
+
+__all__ = ["EstimatorBank", "BankOutput", "N_CORNER", "BACKENDS"]

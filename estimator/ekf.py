@@ -1,0 +1,146 @@
+"""The extended Kalman filter of one corner (paper section 4.2), NumPy reference.
+
+The EKF baseline of the paper separates the damper from the prediction model: the damper force
+is a fictitious input computed from the measured damper deflection rate through the map, and
+friction is neglected; the Jacobians of the remaining model are analytic
+(:mod:`estimator.jacobians`).
+
+Fictitious input. With z_d = i_wb (x_b - x_w) (eq. 11), the damper speed (compression
+positive) is v_d = i_wb (xd_w - xd_b) ~ -dz_d/dt (neglecting di_wb/dt (x_b - x_w), second
+order). The rate is the finite difference of successive z_d measurements, over the time since
+the last valid one; it is held while z_d is missing. Then u = F_d,map(v_d) and F_d = i_wb(x) u.
+
+References
+----------
+The paper, section 4.2; M. Koch et al., 2010 (the EKF with the damper as input).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+
+from estimator import quarter_car as qc
+from estimator.jacobians import h_ekf, jac_h, rk4_with_jacobian
+from estimator.params import EstimatorConfig, VehicleParams
+from estimator.sigma_points import Array
+from estimator.srukf import N_X, initial_factor
+
+
+class DamperInput:
+    """u = F_d,map(-dz_d/dt) from successive z_d measurements (held when z_d is missing)."""
+
+    def __init__(self, params: VehicleParams, sample_time: float) -> None:
+        self.params = params
+        self.sample_time = sample_time
+        self.reset()
+
+    def reset(self) -> None:
+        self.z_last = 0.0
+        self.age = 0  # steps since the last valid z_d; 0 = none seen yet
+        self.rate = 0.0  # dz_d/dt, m/s
+
+    def update(self, z_d: float, valid: bool) -> float:
+        """Advance one sample; returns u, N."""
+        if valid:
+            if self.age > 0:
+                self.rate = (z_d - self.z_last) / (self.age * self.sample_time)
+            self.z_last = z_d
+            self.age = 1
+        elif self.age > 0:
+            self.age += 1
+        return float(qc.damper_map(-self.rate, self.params))
+
+
+class EKF:
+    """EKF for one corner with the damper as a fictitious input.
+
+    Parameters
+    ----------
+    params : VehicleParams
+        The corner; friction is ignored by this filter.
+    config : EstimatorConfig
+        Q = diag(process_noise^2), R = diag(measurement_noise^2), P_ini = factor * Q.
+
+    Attributes
+    ----------
+    x : (5,) state estimate; P : (5, 5) covariance; S_x : its lower Cholesky factor (derived);
+    u : the damper-force input of the last step, N; nis, dof, ok as in :class:`SRUKF`.
+
+    Notes
+    -----
+    One step with inputs v, xd_o and the valid subset of y::
+
+        1. u       = F_d,map(-(z_d,k - z_d,k-1) / T_s)            (fictitious input)
+        2. x^-     = RK4(f, x, u, v, xd_o, T_s),  Phi = d x^- / d x (Jacobian of the RK4 step)
+        3. P^-     = Phi P Phi^T + Q
+        4. H       = dh/dx (x^-, u)[valid],  S = H P^- H^T + R     (eq. 11)
+        5. K       = P^- H^T S^-1                                    (Cholesky solve)
+        6. x       = x^- + K (y - h(x^-, u))
+        7. P       = (I - K H) P^- (I - K H)^T + K R K^T             (Joseph form)
+        8. NIS     = nu^T S^-1 nu
+    """
+
+    def __init__(self, params: VehicleParams, config: EstimatorConfig) -> None:
+        self.params = params
+        self.config = config
+        self.Q = np.diag(np.asarray(config.process_noise, dtype=float) ** 2)
+        self.R = np.diag(np.asarray(config.measurement_noise, dtype=float) ** 2)
+        self.P_ini = initial_factor(config) ** 2
+        self.damper = DamperInput(params, config.sample_time)
+        self.reset()
+
+    def reset(self) -> None:
+        """The safe state: x = 0, P = P_ini, no damper history."""
+        self.x = np.zeros(N_X)
+        self.P = self.P_ini.copy()
+        self.damper.reset()
+        self.u = 0.0
+        self.nis = 0.0
+        self.dof = 0
+        self.ok = True
+
+    @property
+    def S_x(self) -> Array:
+        """Lower Cholesky factor of P (NaN when P is not positive definite)."""
+        try:
+            return np.linalg.cholesky(self.P)
+        except np.linalg.LinAlgError:
+            return np.full((N_X, N_X), np.nan)
+
+    def predict(self, v: float, xd_o: float = 0.0) -> None:
+        """Steps 2-3, with the input ``self.u`` of this sample."""
+        self.x, Phi = rk4_with_jacobian(self.x, self.u, v, xd_o, self.params,
+                                        self.config.sample_time, self.config.integration_substeps)
+        self.P = Phi @ self.P @ Phi.T + self.Q  # P = Phi P Phi' + Q
+
+    def update(self, y: Array, valid: Array, v: float, xd_o: float = 0.0) -> float:
+        """Steps 4-8; returns the NIS (0 when nothing valid)."""
+        idx = np.flatnonzero(valid)
+        self.dof = idx.size
+        self.nis = 0.0
+        if idx.size == 0:
+            return 0.0
+        H = jac_h(self.x, self.u, v, self.params)[idx]
+        nu = np.asarray(y, dtype=float)[idx] - h_ekf(self.x, self.u, v, xd_o, self.params)[idx]
+        S = H @ self.P @ H.T + self.R[np.ix_(idx, idx)]
+        try:
+            c = scipy.linalg.cho_factor(S, lower=True)
+        except np.linalg.LinAlgError:
+            self.ok = False
+            return 0.0
+        K = scipy.linalg.cho_solve(c, H @ self.P).T  # K = P H' S^-1
+        self.x = self.x + K @ nu
+        IKH = np.eye(N_X) - K @ H
+        self.P = IKH @ self.P @ IKH.T + K @ self.R[np.ix_(idx, idx)] @ K.T  # Joseph form
+        self.nis = float(nu @ scipy.linalg.cho_solve(c, nu))
+        return self.nis
+
+    def step(self, y: Array, valid: Array, v: float, xd_o: float = 0.0) -> float:
+        """Fictitious input from z_d, predict, update; returns the NIS."""
+        self.u = self.damper.update(float(y[qc.Y_Z_D]), bool(valid[qc.Y_Z_D]))
+        self.predict(v, xd_o)
+        return self.update(y, valid, v, xd_o)
+
+
+__all__ = ["EKF", "DamperInput"]

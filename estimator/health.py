@@ -1,0 +1,115 @@
+"""Numerical health of the corner filters: when to reset, when an estimate is converged.
+
+A corner is reset to its safe state (x = 0 static equilibrium, S_x = sqrt(P_ini)) when
+
+1. an input is not finite (a valid measurement, the speed or the obstacle velocity): cause
+   ``CAUSE_INPUT``; the step is skipped;
+2. the step produced a non-finite state/factor/NIS or a non-positive-definite factor (a failed
+   Cholesky downdate, a non-positive diagonal): ``CAUSE_NUMERIC``;
+3. the normalised innovation squared exceeded the chi-square gate of probability
+   ``nis_gate_probability`` (dof = number of measurements used) in ``nis_reset_steps``
+   consecutive updates: ``CAUSE_NIS``. Steps without a measurement neither count nor clear.
+
+A legitimate obstacle (a curb strike) gives large innovations for some tens of milliseconds;
+with the defaults (p = 0.9999, 50 steps = 0.2 s) the filter has re-locked long before the
+count is reached, so only a filter that has truly diverged is reset (tested in
+``tests/estimator/test_health.py``).
+
+``converged`` is True once the corner has run ``CONVERGE_TIME`` without a reset (also after
+start-up): the covariance has then left P_ini and settled, so the gateway reports INVALID before.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.stats import chi2
+
+from estimator.params import EstimatorConfig
+
+CAUSE_NONE = 0
+CAUSE_INPUT = 1
+CAUSE_NUMERIC = 2
+CAUSE_NIS = 3
+CAUSE_NAMES = ("none", "input", "numeric", "nis")
+
+CONVERGE_TIME = 0.5  # s without a reset until an estimate counts as converged
+
+
+def nis_gates(probability: float) -> np.ndarray:
+    """Chi-square gate per dof 0..3 (dof 0: never fails)."""
+    gates = np.full(4, np.inf)
+    gates[1:] = chi2.ppf(probability, np.arange(1, 4))
+    return gates
+
+
+def converge_steps(config: EstimatorConfig) -> int:
+    """Samples of ``CONVERGE_TIME``."""
+    return int(math.ceil(CONVERGE_TIME / config.sample_time - 1e-9))
+
+
+def finite_inputs(y: np.ndarray, valid: np.ndarray, v: float, xd_o: float) -> bool:
+    """True when every valid measurement, the speed and the obstacle velocity are finite."""
+    return bool(math.isfinite(v) and math.isfinite(xd_o) and np.all(np.isfinite(y[valid])))
+
+
+def factor_healthy(x: np.ndarray, S: np.ndarray, nis: float) -> bool:
+    """Finite state, finite NIS, finite lower factor with a positive diagonal (i.e. PD)."""
+    return bool(np.all(np.isfinite(x)) and np.all(np.isfinite(S)) and math.isfinite(nis)
+                and np.all(np.diagonal(S) > 0.0))
+
+
+class Health:
+    """Per-corner reset bookkeeping (the NumPy reference of the compiled kernels' logic).
+
+    Attributes
+    ----------
+    fail_count : (n,) consecutive gate failures; since_reset : (n,) steps since the last reset;
+    reset_counts : (n,) resets so far; last_cause : (n,) cause code of the last reset.
+    """
+
+    def __init__(self, config: EstimatorConfig, n_corner: int = 4) -> None:
+        self.gates = nis_gates(config.nis_gate_probability)
+        self.reset_steps = config.nis_reset_steps
+        self.converge_steps = converge_steps(config)
+        self.fail_count = np.zeros(n_corner, dtype=np.int64)
+        self.since_reset = np.zeros(n_corner, dtype=np.int64)
+        self.reset_counts = np.zeros(n_corner, dtype=np.int64)
+        self.last_cause = np.zeros(n_corner, dtype=np.int64)
+
+    def judge(self, c: int, healthy: bool, nis: float, dof: int) -> int:
+        """The reset cause of corner ``c`` after a step (``CAUSE_NONE``: keep going)."""
+        if not healthy:
+            return CAUSE_NUMERIC
+        if dof > 0:
+            if nis > self.gates[dof]:
+                self.fail_count[c] += 1
+            else:
+                self.fail_count[c] = 0
+        if self.fail_count[c] >= self.reset_steps:
+            return CAUSE_NIS
+        return CAUSE_NONE
+
+    def record(self, c: int, cause: int) -> None:
+        """Book the outcome of a step."""
+        if cause == CAUSE_NONE:
+            self.since_reset[c] += 1
+            return
+        self.fail_count[c] = 0
+        self.since_reset[c] = 0
+        self.reset_counts[c] += 1
+        self.last_cause[c] = cause
+
+    def clear(self, c: int) -> None:
+        """A requested reset (not counted as a fault)."""
+        self.fail_count[c] = 0
+        self.since_reset[c] = 0
+
+    def converged(self) -> np.ndarray:
+        return self.since_reset >= self.converge_steps
+
+
+__all__ = ["Health", "nis_gates", "converge_steps", "finite_inputs", "factor_healthy",
+           "CAUSE_NONE", "CAUSE_INPUT", "CAUSE_NUMERIC", "CAUSE_NIS", "CAUSE_NAMES",
+           "CONVERGE_TIME"]
