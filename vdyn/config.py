@@ -103,6 +103,56 @@ class SensorConfig:
             raise ConfigError(f'key "jitter" must be below 1 ms, not {self.jitter}', "jitter")
 
 
+@dataclass(frozen=True)
+class ChecksConfig:
+    """Input checks and cycle formation of the frame processor (gateway/checks.py,
+    gateway/processor.py; README "Bus"). Times in s.
+
+    ``timeout_factor``: a message is lost after this many cycle times without a usable frame;
+    ``max_delta_counter``: largest alive-counter step still accepted (frames lost between);
+    ``max_bad_frames``: bad-frame hysteresis (opendbc MAX_BAD_COUNTER): a message with this many
+    more bad than good frames is unhealthy until good frames bring the count down;
+    ``stuck_frames``: identical raw values of a moving sensor for this many frames = stuck (0 off);
+    ``recover_cycles``: clean cycles before a corner goes back from DEGRADED to OK;
+    ``speed_hold``: a stale speed is held this long, then ``fallback_speed`` (m/s) is used;
+    ``bind_early``: a frame this much before its BODY_IMU belongs to that IMU's cycle;
+    ``close_after``: a cycle closes this long after its BODY_IMU with what it has;
+    ``imu_grace``: this long past the expected BODY_IMU a cycle starts without it;
+    ``max_gap``: a silence longer than this resets the filters instead of filling cycles;
+    ``rate_filter_tau``: time constant of the low-pass on the differentiated roll/pitch rates."""
+
+    timeout_factor: float = 3.0
+    max_delta_counter: int = 2
+    max_bad_frames: int = 5
+    stuck_frames: int = 125
+    recover_cycles: int = 10
+    speed_hold: float = 0.5
+    fallback_speed: float = 15.0
+    bind_early: float = 0.001
+    close_after: float = 0.003
+    imu_grace: float = 0.002
+    max_gap: float = 1.0
+    rate_filter_tau: float = 0.02
+
+    def __post_init__(self) -> None:
+        for key in ("timeout_factor", "speed_hold", "close_after", "imu_grace", "max_gap",
+                    "rate_filter_tau"):
+            if not getattr(self, key) > 0:
+                raise ConfigError(f'key "{key}" must be a positive number, not '
+                                  f'{getattr(self, key)!r}', key)
+        for key in ("fallback_speed", "bind_early"):
+            if not getattr(self, key) >= 0:
+                raise ConfigError(f'key "{key}" must be a number >= 0, not '
+                                  f'{getattr(self, key)!r}', key)
+        if not 1 <= self.max_delta_counter <= 13:
+            raise ConfigError('key "max_delta_counter" must be 1..13', "max_delta_counter")
+        for key in ("max_bad_frames", "recover_cycles"):
+            if getattr(self, key) < 1:
+                raise ConfigError(f'key "{key}" must be >= 1', key)
+        if self.stuck_frames < 0:
+            raise ConfigError('key "stuck_frames" must be >= 0 (0: off)', "stuck_frames")
+
+
 DEFAULT_CAN: Mapping[str, Any] = {"interface": "socketcan", "channel": "can0", "bitrate": 1000000}
 
 
@@ -120,6 +170,7 @@ class Config:
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     gateway: GatewayConfig = field(default_factory=GatewayConfig)
     sensors: SensorConfig = field(default_factory=SensorConfig)
+    checks: ChecksConfig = field(default_factory=ChecksConfig)
     source: str = "<defaults>"
 
 
@@ -177,7 +228,7 @@ def from_table(cls: type, table: Mapping[str, Any], prefix: str = "",
 
 # --- the file ---------------------------------------------------------------------------------
 
-_TABLES = ("can", "estimator", "vehicle", "zenoh", "gateway", "sensors")
+_TABLES = ("can", "estimator", "vehicle", "zenoh", "gateway", "sensors", "checks")
 
 
 def _load_can(doc: Mapping[str, Any]) -> dict[str, Any]:
@@ -212,10 +263,11 @@ def config_from_dict(doc: Mapping[str, Any], source: str = "<dict>") -> Config:
         zenoh = from_table(ZenohConfig, doc.get("zenoh", {}), "zenoh")
         gateway = from_table(GatewayConfig, doc.get("gateway", {}), "gateway")
         sensors = from_table(SensorConfig, doc.get("sensors", {}), "sensors")
+        checks = from_table(ChecksConfig, doc.get("checks", {}), "checks")
     except ConfigError as err:
         raise ConfigError(f"{source}: {err}", err.key) from err
     return Config(can=can, estimator=estimator, vehicle=vehicle, corners=corners,
-                  geometry=geometry, zenoh=zenoh, gateway=gateway, sensors=sensors,
+                  geometry=geometry, zenoh=zenoh, gateway=gateway, sensors=sensors, checks=checks,
                   source=source)
 
 
