@@ -1,0 +1,223 @@
+"""``vdyn gateway --config FILE``: the service shell around the frame processor.
+
+It reads the config, opens ``can.Bus`` and Zenoh, calls sd_notify, then loops
+recv → ``FrameProcessor.process`` → send → publish. Everything between frames in and frames out
+is the processor's (deterministic, shared with ``vdyn replay``); this module only owns time,
+I/O and health. Per cycle it measures the gateway latency (monotonic time of the last input
+frame of the cycle → its output frames handed to the bus) and the cycle-to-cycle jitter.
+
+A bus error or a vanished broker is logged once, reported INVALID (Zenoh status, sd_notify
+STATUS), and the bus is reopened with exponential backoff (``[gateway] reconnect_min`` ..
+``reconnect_max``) without a restart. ``WATCHDOG=1`` goes out only while cycles complete.
+SIGTERM/SIGINT stop the loop within one receive timeout and print a summary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+from typing import Any
+
+import can
+
+from gateway import rt
+from gateway.notify import Notifier
+from gateway.publisher import NullPublisher, Publisher, ZenohPublisher
+from vdyn.config import Config, load_config
+from vdyn.errors import ConfigError
+
+log = logging.getLogger("vdyn.gateway")
+
+try:  # the remote client's socket errors are not CanErrors
+    from can_remote.websocket import WebsocketClosed
+    BUS_ERRORS: tuple[type[BaseException], ...] = (can.CanError, OSError, EOFError,
+                                                    AssertionError, WebsocketClosed)
+except ImportError:
+    BUS_ERRORS = (can.CanError, OSError, EOFError, AssertionError)
+
+
+def open_bus(can_table: dict[str, Any]) -> can.BusABC:
+    """``can.Bus(**[can])``; a keyword the interface refuses is a config error."""
+    if can_table.get("interface") not in can.VALID_INTERFACES:
+        raise ConfigError(f'key "can.interface" must be a python-can interface '
+                          f'(one of {", ".join(sorted(can.VALID_INTERFACES))}), not '
+                          f'{can_table.get("interface")!r}', "can.interface")
+    try:
+        return can.Bus(**can_table)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f'table "can" is refused by python-can: {err}', "can") from err
+
+
+def close_bus(bus: can.BusABC | None, lost: bool) -> None:
+    if bus is None:
+        return
+    sock = getattr(bus, "socket", None)       # remote: unblock shutdown's close handshake
+    if lost and sock is not None:
+        try:
+            sock.shutdown(2)
+        except OSError:
+            pass
+    try:
+        bus.shutdown()
+    except (*BUS_ERRORS, ValueError) as err:
+        log.debug("bus shutdown: %s", err)
+
+
+class Gateway:
+    """The loop. ``processor`` is a FrameProcessor (built from ``config`` when None)."""
+
+    def __init__(self, config: Config, processor: Any = None, publisher: Publisher | None = None,
+                 notifier: Notifier | None = None) -> None:
+        self.config, self.gw = config, config.gateway
+        if processor is None:
+            from gateway.processor import FrameProcessor
+            processor = FrameProcessor(config)
+        self.proc = processor
+        self.pub = publisher or (ZenohPublisher(config.zenoh) if config.zenoh.enabled
+                                 else NullPublisher())
+        self.notifier = notifier or Notifier()
+        self.stop_event = threading.Event()
+        self.record = rt.LatencyRecord(config.estimator.sample_time)
+        self.gc = rt.GcPolicy()
+        self.bus: can.BusABC | None = None
+        self.outages: list[float] = []
+        self.last_cycle = self.last_wd = self.last_health = 0.0
+        self.started = time.monotonic()
+
+    # --- the bus -------------------------------------------------------------------------
+    def connect(self, first: bool) -> bool:
+        """Open the bus, retrying with backoff until it opens or stop is requested."""
+        delay, t0, logged = self.gw.reconnect_min, time.monotonic(), False
+        while not self.stop_event.is_set():
+            try:
+                self.bus = open_bus(dict(self.config.can))
+                if not first:
+                    self.outages.append(time.monotonic() - t0)
+                    log.warning("bus back after %.2f s", self.outages[-1])
+                    self.notifier.status(f"bus back after {self.outages[-1]:.2f} s")
+                    self.record.reset_jitter()
+                return True
+            except BUS_ERRORS as err:
+                if not logged:
+                    log.error("cannot open the bus %s: %s (retrying)", self.config.can, err)
+                    logged = True
+            self.stop_event.wait(delay)
+            delay = min(2 * delay, self.gw.reconnect_max)
+        return False
+
+    def bus_lost(self, err: BaseException) -> bool:
+        log.error("bus lost: %s: %s (status INVALID, reconnecting)", type(err).__name__, err)
+        close_bus(self.bus, lost=True)
+        self.bus = None
+        self.notifier.status("bus lost, reconnecting")
+        self.publish_health(time.monotonic(), force=True)
+        return self.connect(first=False)
+
+    # --- health ----------------------------------------------------------------------------
+    def healthy(self, now: float) -> bool:
+        return self.bus is not None and now - self.last_cycle < self.gw.stale_after
+
+    def publish_health(self, now: float, force: bool = False) -> None:
+        if not force and now - self.last_health < self.gw.status_period:
+            return
+        self.last_health = now
+        ok = self.healthy(now)
+        self.pub.health({"status": "OK" if ok else "INVALID",
+                         "bus": "up" if self.bus is not None else "lost",
+                         "cycles": self.record.count, "uptime_s": round(now - self.started, 1),
+                         "reconnects": len(self.outages), "counters": dict(self.proc.stats)})
+
+    def watchdog(self, now: float) -> None:
+        interval = self.notifier.watchdog_interval
+        if interval is not None and now - self.last_wd >= interval and self.healthy(now):
+            self.notifier.watchdog()
+            self.last_wd = now
+
+    # --- the loop --------------------------------------------------------------------------
+    def run(self) -> dict[str, Any]:
+        self.proc.warm_up()
+        if not self.connect(first=True):
+            return self.summary()
+        self.pub.start()
+        self.gc.start()
+        self.notifier.ready(f"bus {self.config.can.get('channel')} open, filters warm")
+        log.info("ready on %s %s", self.config.can.get("interface"), self.config.can.get("channel"))
+        try:
+            self.loop()
+        finally:
+            self.gc.stop()
+            self.notifier.stopping("stopping")
+            self.pub.stop()
+            close_bus(self.bus, lost=False)
+        return self.summary()
+
+    def loop(self) -> None:
+        timeout = self.config.estimator.sample_time
+        offset, t_in, latency = None, 0.0, 0.0     # bus clock - monotonic clock
+        while not self.stop_event.is_set():
+            try:
+                msg = self.bus.recv(timeout)
+                now = time.monotonic()
+                if msg is not None:
+                    t_in, offset = now, msg.timestamp - now
+                    results = self.proc.process([msg], msg.timestamp, latency)
+                else:
+                    results = ([] if offset is None else
+                               self.proc.process([], now + offset, latency))
+                for result in results:
+                    for frame in result.frames:
+                        self.bus.send(frame)
+                    latency = self.record.add(t_in, time.monotonic())
+                    self.pub.cycle(result, latency)
+            except BUS_ERRORS as err:
+                if not self.bus_lost(err):
+                    return
+                offset = None
+                continue
+            if results:
+                self.last_cycle = now
+                self.gc.idle(time.monotonic())
+            self.watchdog(now)
+            self.publish_health(now)
+
+    def summary(self) -> dict[str, Any]:
+        return {"cycles": self.record.count, "latency_us": self.record.summary(),
+                "reconnects": len(self.outages),
+                "outage_s": [round(x, 3) for x in self.outages],
+                "gc_collections": self.gc.collections,
+                "gc_max_pause_us": round(self.gc.max_pause_us, 1),
+                "uptime_s": round(time.monotonic() - self.started, 2),
+                "counters": dict(getattr(self.proc, "stats", {}))}
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
+                        format="vdyn gateway: %(levelname)s %(message)s")
+    rt.limit_blas_threads()
+    config = load_config(args.config)
+    gateway = Gateway(config)
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: gateway.stop_event.set())
+    rt.apply_realtime(config.gateway.affinity, config.gateway.priority,
+                      config.gateway.lock_memory)
+    summary = gateway.run()
+    lat = summary["latency_us"]
+    print(f"vdyn gateway: stopped: {summary['cycles']} cycles, latency p50 {lat['p50']} us "
+          f"p99 {lat['p99']} us max {lat['max']} us, {summary['reconnects']} reconnect(s)",
+          file=sys.stderr, flush=True)
+    if args.json:
+        print(json.dumps(summary), flush=True)
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("gateway", help="the service: bus in, estimates out on CAN and Zenoh")
+    p.add_argument("--config", required=True, metavar="FILE",
+                   help="TOML configuration (e.g. /etc/vdyn/gateway.toml)")
+    p.add_argument("--json", action="store_true", help="print the final summary as JSON")
+    p.set_defaults(func=run)

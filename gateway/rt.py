@@ -1,0 +1,173 @@
+"""Real-time helpers of the gateway shell: BLAS threads, CPU affinity, SCHED_FIFO, mlockall,
+garbage collection off the hot path, and the per-cycle latency record.
+
+Every option is applied *when permitted* and reported; none is fatal. On the car the systemd
+unit grants them (``CPUSchedulingPolicy=fifo``, ``CPUAffinity=``, ``LimitMEMLOCK=``); in the lab
+an unprivileged user simply gets normal scheduling.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import gc
+import glob
+import logging
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+BLAS_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS",
+            "NUMEXPR_NUM_THREADS", "NUMBA_NUM_THREADS", "VECLIB_MAXIMUM_THREADS")
+
+
+def single_thread_env(env: dict[str, str] | None = None) -> dict[str, str]:
+    """``env`` (default: a copy of os.environ) with every BLAS/OpenMP pool set to one thread;
+    for child processes, which read these before numpy loads."""
+    out = dict(os.environ if env is None else env)
+    out.update({k: "1" for k in BLAS_ENV})
+    return out
+
+
+def limit_blas_threads() -> bool:
+    """One BLAS thread: the env vars (for anything not loaded yet) and, since numpy is already
+    imported here, numpy's bundled OpenBLAS through its ``*_set_num_threads*`` symbol.
+    True when the running OpenBLAS was told."""
+    for key in BLAS_ENV:
+        os.environ[key] = "1"
+    libs = glob.glob(os.path.join(os.path.dirname(np.__file__) + ".libs", "*openblas*.so*"))
+    for path in libs:
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for name in ("scipy_openblas_set_num_threads64_", "openblas_set_num_threads64_",
+                     "openblas_set_num_threads"):
+            fn = getattr(lib, name, None)
+            if fn is not None:
+                fn(ctypes.c_int(1))
+                return True
+    return False
+
+
+def apply_realtime(affinity: tuple[int, ...] = (), priority: int = 0,
+                   lock_memory: bool = False) -> dict[str, str]:
+    """Apply the requested real-time options; returns option -> "ok" or the reason it was not
+    applied (never raises)."""
+    report: dict[str, str] = {}
+    if affinity:
+        try:
+            os.sched_setaffinity(0, set(affinity))
+            report["affinity"] = "ok"
+        except OSError as err:
+            report["affinity"] = f"not applied: {err.strerror}"
+    if priority:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            report["sched_fifo"] = "ok"
+        except OSError as err:
+            report["sched_fifo"] = f"not permitted: {err.strerror}"
+    if lock_memory:
+        libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+        if libc.mlockall(3) == 0:                  # MCL_CURRENT | MCL_FUTURE
+            report["mlockall"] = "ok"
+        else:
+            report["mlockall"] = f"not permitted: {os.strerror(ctypes.get_errno())}"
+    for key, value in report.items():
+        (log.info if value == "ok" else log.warning)("real-time %s: %s", key, value)
+    return report
+
+
+class GcPolicy:
+    """Garbage collection kept off the hot path: after start-up everything alive is frozen
+    (``gc.freeze``, never scanned again) and automatic collection is off; :meth:`idle`, called
+    right after a cycle's frames went out, collects at most once per ``period`` seconds."""
+
+    def __init__(self, period: float = 1.0) -> None:
+        self.period = period
+        self._last = time.monotonic()
+        self.collections = 0
+        self.max_pause_us = 0.0
+
+    def start(self) -> None:
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        sys.setswitchinterval(0.0005)          # the publisher thread yields the GIL quickly
+
+    def idle(self, now: float) -> None:
+        if now - self._last < self.period:
+            return
+        gc.collect()
+        self._last = time.monotonic()
+        self.max_pause_us = max(self.max_pause_us, (self._last - now) * 1e6)
+        self.collections += 1
+
+    def stop(self) -> None:
+        gc.enable()
+        gc.unfreeze()
+
+
+@dataclass
+class LatencyRecord:
+    """Per-cycle gateway latency (µs) and cycle-to-cycle jitter (µs), in preallocated rings
+    (no allocation per cycle). ``add`` takes the monotonic time of the last input frame and of
+    the hand-over of the cycle's output frames."""
+
+    sample_time: float = 0.004
+    size: int = 1 << 16
+    latency: np.ndarray = field(init=False)
+    jitter: np.ndarray = field(init=False)
+    count: int = 0
+    _last_out: float = float("nan")
+
+    def __post_init__(self) -> None:
+        self.latency = np.zeros(self.size)
+        self.jitter = np.zeros(self.size)
+
+    def add(self, t_in: float, t_out: float) -> float:
+        i = self.count % self.size
+        lat = (t_out - t_in) * 1e6
+        self.latency[i] = lat
+        self.jitter[i] = abs(t_out - self._last_out - self.sample_time) * 1e6 \
+            if self.count else 0.0
+        self._last_out = t_out
+        self.count += 1
+        return lat
+
+    def reset_jitter(self) -> None:
+        """After an outage the next gap is not jitter."""
+        self._last_out = float("nan")
+
+    def summary(self, last: int | None = None) -> dict[str, float]:
+        """p50/p99/max latency and p99/max jitter over the last ``last`` cycles (all kept)."""
+        n = min(self.count, self.size, last or self.size)
+        if n == 0:
+            return {"p50": 0.0, "p99": 0.0, "max": 0.0, "jitter_p99": 0.0, "jitter_max": 0.0}
+        idx = (self.count - 1 - np.arange(n)) % self.size
+        lat, jit = self.latency[idx], self.jitter[idx]
+        jit = jit[np.isfinite(jit)]
+        p50, p99 = np.percentile(lat, [50, 99])
+        return {"p50": round(float(p50), 1), "p99": round(float(p99), 1),
+                "max": round(float(lat.max()), 1),
+                "jitter_p99": round(float(np.percentile(jit, 99)), 1) if jit.size else 0.0,
+                "jitter_max": round(float(jit.max()), 1) if jit.size else 0.0}
+
+
+def proc_usage(pid: int | str = "self") -> dict[str, float]:
+    """CPU seconds (user+system) and RSS / peak RSS in MB of a process, from /proc."""
+    ticks = os.sysconf("SC_CLK_TCK")
+    with open(f"/proc/{pid}/stat", encoding="ascii") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    cpu = (int(fields[11]) + int(fields[12])) / ticks
+    mem: dict[str, float] = {}
+    with open(f"/proc/{pid}/status", encoding="ascii") as f:
+        for line in f:
+            if line.startswith(("VmRSS:", "VmHWM:")):
+                mem[line.split(":")[0]] = int(line.split()[1]) / 1024.0
+    return {"cpu_s": cpu, "rss_mb": mem.get("VmRSS", 0.0), "peak_rss_mb": mem.get("VmHWM", 0.0)}
