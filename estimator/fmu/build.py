@@ -1,0 +1,174 @@
+"""``vdyn fmu build``: the shipped quarter car (``src/``) compiled into a Model Exchange FMU.
+
+It stands for what a Modelica tool exports (paper section 4): ``modelDescription.xml`` rendered
+from the template and the variable contract, the C sources compiled by gcc against FMPy's FMI
+headers into ``binaries/<platform>/<modelIdentifier>.so``, and the sources themselves under
+``sources/``, zipped. The build is reproducible: the GUID is a hash of what goes in.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import shutil
+import subprocess
+import tempfile
+import uuid
+import zipfile
+from pathlib import Path
+from string import Template
+
+import fmpy
+
+from estimator.fmu import contract as C
+from estimator.params import VehicleParams
+from vdyn import __version__
+from vdyn.errors import FmuError
+
+SRC = Path(__file__).parent / "src"
+MODEL_SOURCES = ("quarter_car.h", "quarter_car.c")
+WRAPPERS = {2: "fmi2_quarter_car.c", 3: "fmi3_quarter_car.c"}
+HEADERS = {2: ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"),
+           3: ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h")}
+CFLAGS = ("-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wextra", "-ffp-contract=off")
+
+# SI base-unit exponents of the units the variables use
+_UNITS = {"m": {"m": 1}, "m/s": {"m": 1, "s": -1}, "m/s2": {"m": 1, "s": -2},
+          "N": {"kg": 1, "m": 1, "s": -2}, "kg": {"kg": 1}, "N/m": {"kg": 1, "s": -2},
+          "N.s/m": {"kg": 1, "s": -1}, "1/m": {"m": -1}, "1": {}}
+
+
+def fmi_headers() -> Path:
+    """FMPy's copy of the FMI standard headers."""
+    return Path(fmpy.__file__).parent / "c-code"
+
+
+def platform_dir(fmi_version: int) -> str:
+    """``binaries/`` subfolder of this machine: ``linux64`` (FMI 2), ``x86_64-linux`` (FMI 3)."""
+    return fmpy.platform if fmi_version == 2 else fmpy.platform_tuple
+
+
+def _real(name: str, vr: int, causality: str, variability: str, initial: str | None,
+          start: float | None = None, derivative: int | None = None, desc: str = "") -> str:
+    attrs = [f'name="{name}"', f'valueReference="{vr}"', f'causality="{causality}"',
+             f'variability="{variability}"']
+    if initial:
+        attrs.append(f'initial="{initial}"')
+    if desc:
+        attrs.append(f'description="{desc}"')
+    real = [f'unit="{C.UNITS[name.split("[")[0].removeprefix("der(").rstrip(")")]}"']
+    if derivative is not None:
+        real = [f'derivative="{derivative}"']
+    if start is not None:
+        real.append(f'start="{start!r}"')
+    return f'    <ScalarVariable {" ".join(attrs)}>\n      <Real {" ".join(real)}/>\n' \
+           f'    </ScalarVariable>'
+
+
+def _fmi2_variables(p: VehicleParams) -> tuple[list[str], dict[str, int]]:
+    """The ScalarVariables in order and their 1-based indices (FMI 2 ModelStructure)."""
+    out: list[str] = []
+    index: dict[str, int] = {}
+
+    def add(name: str, xml: str) -> None:
+        out.append(xml)
+        index[name] = len(out)
+
+    for k, s in enumerate(C.STATES):
+        add(s, _real(s, C.VR_STATE + k, "local", "continuous", "exact", 0.0,
+                     desc="state (paper eq. 2)"))
+    for k, (s, d) in enumerate(zip(C.STATES, C.DERIVATIVES, strict=True)):
+        add(d, _real(d, C.VR_DER + k, "local", "continuous", "calculated", derivative=index[s]))
+    for k, u in enumerate(C.INPUTS):
+        add(u, _real(u, C.VR_INPUT + k, "input", "continuous", None, 0.0))
+    for k, y in enumerate(C.OUTPUTS):
+        add(y, _real(y, C.VR_OUTPUT + k, "output", "continuous", "calculated"))
+    for k, name in enumerate(C.PARAMETERS):
+        add(name, _real(name, C.VR_PARAM + k, "parameter", "fixed", "exact",
+                        float(getattr(p, name))))
+    n = len(p.damper_velocity)
+    add(C.N_POINTS, f'    <ScalarVariable name="{C.N_POINTS}" valueReference="{C.VR_N_POINTS}" '
+                    f'causality="parameter" variability="fixed" initial="exact" '
+                    f'description="used points of the damper map">\n'
+                    f'      <Integer start="{n}" min="2" max="{C.MAX_POINTS}"/>\n'
+                    f'    </ScalarVariable>')
+    for base, vr0, values in ((C.DAMPER_VELOCITY, C.VR_DAMPER_V, p.damper_velocity),
+                              (C.DAMPER_FORCE, C.VR_DAMPER_F, p.damper_force)):
+        for k, name in enumerate(C.damper_names(base, C.MAX_POINTS)):
+            start = float(values[k]) if k < n else 0.0
+            add(name, _real(name, vr0 + k, "parameter", "fixed", "exact", start))
+    return out, index
+
+
+def _unit_xml(name: str, exponents: dict[str, int]) -> str:
+    base = " ".join(f'{k}="{v}"' for k, v in exponents.items())
+    return f'    <Unit name="{name}"><BaseUnit {base}/></Unit>' if base else \
+        f'    <Unit name="{name}"/>'
+
+
+def model_description_fmi2(guid: str, params: VehicleParams | None = None) -> str:
+    """``modelDescription.xml`` of the shipped FMU, starts = ``params`` (default: ROMO)."""
+    variables, index = _fmi2_variables(params or VehicleParams())
+
+    def unknowns(names: tuple[str, ...]) -> str:
+        return "\n".join(f'      <Unknown index="{index[n]}"/>' for n in names)
+
+    units = "\n".join(_unit_xml(u, e) for u, e in _UNITS.items())
+    files = "\n".join(f'      <File name="{f}"/>' for f in (MODEL_SOURCES[1], WRAPPERS[2]))
+    template = Template((SRC / "modelDescription2.xml").read_text(encoding="utf-8"))
+    return template.substitute(
+        guid=guid, version=__version__, model_identifier=C.MODEL_IDENTIFIER,
+        source_files=files, units=units, variables="\n".join(variables),
+        outputs=unknowns(C.OUTPUTS), derivatives=unknowns(C.DERIVATIVES),
+        initial_unknowns=unknowns(C.OUTPUTS + C.DERIVATIVES))
+
+
+def _guid(fmi_version: int) -> str:
+    h = hashlib.sha256()
+    for name in (*MODEL_SOURCES, WRAPPERS[fmi_version], f"modelDescription{fmi_version}.xml"):
+        h.update((SRC / name).read_bytes())
+    return "{" + str(uuid.UUID(bytes=h.digest()[:16], version=4)) + "}"
+
+
+def _compile(sources: list[Path], include: list[Path], library: Path) -> None:
+    gcc = shutil.which("gcc") or shutil.which("cc")
+    if gcc is None:
+        raise FmuError("vdyn fmu build: no C compiler (gcc or cc) on PATH")
+    cmd = [gcc, *CFLAGS, *(f"-I{d}" for d in include),
+           *map(str, sources), "-o", str(library), "-lm"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        raise FmuError(f"{library.name}: gcc failed ({proc.returncode}):\n{proc.stderr.strip()}")
+
+
+def build_fmu(output: str | Path, fmi_version: int = 2) -> Path:
+    """Compile the quarter car into the FMU ``output`` (a .fmu zip) and return its path."""
+    if fmi_version not in WRAPPERS:
+        raise FmuError(f"vdyn fmu build: FMI version must be 2 or 3, not {fmi_version}")
+    if not (SRC / WRAPPERS[fmi_version]).is_file():
+        raise FmuError(f"vdyn fmu build: no FMI {fmi_version} wrapper in {SRC}")
+    output = Path(output)
+    guid = _guid(fmi_version)
+    if fmi_version == 2:
+        xml = model_description_fmi2(guid)
+    else:
+        from estimator.fmu.build3 import model_description_fmi3
+        xml = model_description_fmi3(guid)
+    with tempfile.TemporaryDirectory(prefix="vdyn-fmu-") as tmp:
+        root = Path(tmp) / "fmu"
+        sources = root / "sources"
+        binaries = root / "binaries" / platform_dir(fmi_version)
+        sources.mkdir(parents=True)
+        binaries.mkdir(parents=True)
+        for name in (*MODEL_SOURCES, WRAPPERS[fmi_version]):
+            shutil.copyfile(SRC / name, sources / name)
+        (sources / "model_guid.h").write_text(f'#define MODEL_GUID "{guid}"\n', encoding="ascii")
+        (root / "modelDescription.xml").write_text(xml, encoding="utf-8")
+        c_files = [sources / n for n in (*MODEL_SOURCES[1:], WRAPPERS[fmi_version])]
+        library = binaries / f"{C.MODEL_IDENTIFIER}{fmpy.sharedLibraryExtension}"
+        _compile(c_files, [sources, fmi_headers()], library)
+        output.parent.mkdir(parents=True, exist_ok=True)
+        with zipfile.ZipFile(output, "w", zipfile.ZIP_DEFLATED) as zf:
+            for path in sorted(root.rglob("*")):
+                if path.is_file():
+                    zf.write(path, path.relative_to(root).as_posix())
+    return output

@@ -1,0 +1,206 @@
+"""Open an FMU and check it against the variable contract (:mod:`estimator.fmu.contract`).
+
+This is the one place of ``estimator/`` that reads a file. :func:`open_fmu` runs the checks as a
+list of ``_check_*`` steps and raises :class:`~vdyn.errors.FmuError` naming the file and what is
+wrong: not a file, not a zip, no ``modelDescription.xml``, an FMI version other than 2.0/3.0, no
+Model Exchange interface (Co-Simulation only), a variable of the contract missing or of the
+wrong kind, no binary for this platform. The result, :class:`FmuSpec`, holds the value
+references the model backend caches.
+"""
+
+from __future__ import annotations
+
+import atexit
+import os
+import shutil
+import tempfile
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import fmpy
+from fmpy.model_description import ModelDescription, ModelVariable, read_model_description
+
+from estimator.fmu import contract as C
+from vdyn.errors import FmuError
+
+REAL_TYPES = ("Real", "Float64")
+CONTRACT_HINT = 'see README "Bring your own FMU"'
+
+
+@dataclass(frozen=True)
+class FmuSpec:
+    """What vdyn needs of a checked FMU. ``perm[k]`` is the vdyn state index (x_b=0 .. x_g=4)
+    of the FMU's k-th continuous state; value references are in contract order."""
+
+    path: Path
+    unzipdir: Path
+    fmi_version: int
+    model_identifier: str
+    guid: str
+    perm: tuple[int, ...]
+    vr_inputs: tuple[int, ...]
+    vr_outputs: tuple[int, ...]
+    vr_params: tuple[int, ...]
+    vr_n_points: int
+    vr_damper_v: tuple[int, ...]
+    vr_damper_f: tuple[int, ...]
+    provides_directional_derivative: bool
+    vr_states: tuple[int, ...]
+    vr_derivatives: tuple[int, ...]
+
+    @property
+    def max_points(self) -> int:
+        return len(self.vr_damper_v)
+
+
+def open_fmu(path: str | Path) -> FmuSpec:
+    """Check ``path`` against the contract, extract it and return its :class:`FmuSpec`."""
+    path = Path(path)
+    _check_file(path)
+    md = _read_description(path)
+    version = _check_version(path, md)
+    _check_model_exchange(path, md)
+    spec = _check_variables(path, md, version)
+    unzipdir = _extract(path)
+    _check_binary(path, unzipdir, md, version)
+    return FmuSpec(path=path, unzipdir=unzipdir, fmi_version=version, **spec)
+
+
+def _check_file(path: Path) -> None:
+    if not path.is_file():
+        raise FmuError(f"{path}: no such FMU file")
+    if not zipfile.is_zipfile(path):
+        raise FmuError(f"{path}: not an FMU (not a zip archive)")
+    with zipfile.ZipFile(path) as zf:
+        if "modelDescription.xml" not in zf.namelist():
+            raise FmuError(f"{path}: not an FMU (the archive has no modelDescription.xml)")
+
+
+def _read_description(path: Path) -> ModelDescription:
+    try:
+        return read_model_description(str(path), validate=False)
+    except Exception as err:  # lxml / fmpy raise many kinds
+        raise FmuError(f"{path}: not an FMU (modelDescription.xml is unreadable: {err})") from err
+
+
+def _check_version(path: Path, md: ModelDescription) -> int:
+    v = md.fmiVersion or "?"
+    if v == "2.0":
+        return 2
+    if v.startswith("3."):
+        return 3
+    raise FmuError(f"{path}: FMI version {v} is not supported (vdyn needs FMI 2.0 or 3.0 "
+                   f"Model Exchange)")
+
+
+def _check_model_exchange(path: Path, md: ModelDescription) -> None:
+    if md.modelExchange is None:
+        kinds = [k for k, i in (("Co-Simulation", md.coSimulation),
+                                ("Scheduled Execution", md.scheduledExecution)) if i]
+        raise FmuError(f"{path}: a {' and '.join(kinds) or 'no-interface'}-only FMU; vdyn needs "
+                       f"a Model Exchange FMU (export with fmuType \"me\")")
+
+
+def _by_name(md: ModelDescription) -> dict[str, ModelVariable]:
+    return {v.name: v for v in md.modelVariables}
+
+
+def _require(path: Path, vs: dict[str, ModelVariable], names: tuple[str, ...],
+             causality: str) -> list[int]:
+    """Value references of ``names``; all must exist as Real variables of ``causality``."""
+    missing = [n for n in names if n not in vs]
+    if missing:
+        listed = ", ".join(f'"{n}"' for n in missing)
+        raise FmuError(f"{path}: missing variable{'s' if len(missing) > 1 else ''} {listed} "
+                       f"of the contract ({causality}; {CONTRACT_HINT})")
+    for n in names:
+        if vs[n].type not in REAL_TYPES:
+            raise FmuError(f'{path}: variable "{n}" must be Real/Float64, not {vs[n].type}')
+        if vs[n].causality != causality:
+            raise FmuError(f'{path}: variable "{n}" must have causality "{causality}", not '
+                           f'"{vs[n].causality}" ({CONTRACT_HINT})')
+    return [vs[n].valueReference for n in names]
+
+
+def _states(path: Path, md: ModelDescription) -> tuple[tuple[int, ...], list[int], list[int]]:
+    """The permutation FMU state order -> vdyn order, and the state/derivative references."""
+    order = [u.variable.derivative.name if u.variable.derivative else u.variable.name
+             for u in md.derivatives]
+    missing = [s for s in C.STATES if s not in order]
+    if missing:
+        listed = ", ".join(f'"{s}"' for s in missing)
+        raise FmuError(f"{path}: missing continuous state{'s' if len(missing) > 1 else ''} "
+                       f"{listed} of the contract (states x_b, xd_b, x_w, xd_w, x_g, each with "
+                       f"a derivative; {CONTRACT_HINT})")
+    if len(order) != len(C.STATES):
+        extra = ", ".join(f'"{s}"' for s in order if s not in C.STATES)
+        raise FmuError(f"{path}: the FMU has {len(order)} continuous states, the contract 5 "
+                       f"(extra: {extra})")
+    perm = tuple(C.STATES.index(s) for s in order)
+    by_state = {u.variable.derivative.name: u.variable for u in md.derivatives}
+    vr_x = [by_state[s].derivative.valueReference for s in C.STATES]
+    vr_der = [by_state[s].valueReference for s in C.STATES]
+    return perm, vr_x, vr_der
+
+
+def _damper(path: Path, vs: dict[str, ModelVariable], base: str) -> list[int]:
+    """References of ``base[1]``, ``base[2]``, ... (FMI 2 scalars, or FMI 3 scalars)."""
+    refs: list[int] = []
+    while (name := f"{base}[{len(refs) + 1}]") in vs:
+        refs.append(vs[name].valueReference)
+    if not refs:
+        raise FmuError(f'{path}: missing variables "{base}[1]" ... of the contract (the damper '
+                       f"map as an array parameter; {CONTRACT_HINT})")
+    _require(path, vs, C.damper_names(base, len(refs)), "parameter")
+    return refs
+
+
+def _check_variables(path: Path, md: ModelDescription, version: int) -> dict[str, Any]:
+    vs = _by_name(md)
+    perm, vr_x, vr_der = _states(path, md)
+    inputs = _require(path, vs, C.INPUTS, "input")
+    outputs = _require(path, vs, C.OUTPUTS, "output")
+    params = _require(path, vs, C.PARAMETERS, "parameter")
+    n = vs.get(C.N_POINTS)
+    if n is None:
+        raise FmuError(f'{path}: missing variable "{C.N_POINTS}" of the contract (Integer '
+                       f"parameter; {CONTRACT_HINT})")
+    if n.type not in ("Integer", "Int32") or n.causality != "parameter":
+        raise FmuError(f'{path}: variable "{C.N_POINTS}" must be an Integer parameter')
+    dv = _damper(path, vs, C.DAMPER_VELOCITY)
+    df = _damper(path, vs, C.DAMPER_FORCE)
+    if len(dv) != len(df):
+        raise FmuError(f"{path}: {C.DAMPER_VELOCITY} has {len(dv)} points, {C.DAMPER_FORCE} "
+                       f"{len(df)}; they must match")
+    me = md.modelExchange
+    return dict(model_identifier=me.modelIdentifier, guid=md.guid or "", perm=perm,
+                vr_inputs=tuple(inputs), vr_outputs=tuple(outputs), vr_params=tuple(params),
+                vr_n_points=n.valueReference, vr_damper_v=tuple(dv), vr_damper_f=tuple(df),
+                provides_directional_derivative=bool(me.providesDirectionalDerivative),
+                vr_states=tuple(vr_x), vr_derivatives=tuple(vr_der))
+
+
+def _extract(path: Path) -> Path:
+    unzipdir = Path(tempfile.mkdtemp(prefix="vdyn-fmu-"))
+    atexit.register(shutil.rmtree, unzipdir, ignore_errors=True)
+    try:
+        with zipfile.ZipFile(path) as zf:
+            zf.extractall(unzipdir)
+    except (OSError, zipfile.BadZipFile) as err:
+        raise FmuError(f"{path}: cannot extract the FMU: {err}") from err
+    return unzipdir
+
+
+def _check_binary(path: Path, unzipdir: Path, md: ModelDescription, version: int) -> None:
+    plat = fmpy.platform if version == 2 else fmpy.platform_tuple
+    rel = f"binaries/{plat}/{md.modelExchange.modelIdentifier}{fmpy.sharedLibraryExtension}"
+    if not (unzipdir / rel).is_file():
+        binaries = unzipdir / "binaries"
+        found = sorted(os.listdir(binaries)) if binaries.is_dir() else []
+        held = f"it holds binaries for {', '.join(found)}" if found else "it holds no binaries"
+        raise FmuError(f"{path}: no binary for this platform ({rel} is absent; {held})")
+
+
+__all__ = ["FmuSpec", "open_fmu"]

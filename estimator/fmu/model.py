@@ -1,0 +1,196 @@
+"""The FMU as the filter's prediction model (paper section 4): a :class:`PredictionModel` that
+evaluates the continuous-time right-hand side and the outputs through FMI Model Exchange.
+
+One :class:`FmuModel` is one FMU instance = one corner. FMPy instantiates and initialises it
+(parameters from the corner's :class:`~estimator.params.VehicleParams`); the per-call path then
+bypasses FMPy's wrappers and calls the FMI functions through ctypes directly, with the value
+references and the input buffer preallocated, and the sigma points' rows passed by address::
+
+    per call:   SetReal(v, xd_o)                                 (once, inputs held)
+    per row:    SetContinuousStates(x_i); GetDerivatives(dx_i)   (derivatives)
+                SetContinuousStates(x_i); GetReal(acc_b, acc_w, z_d)   (measurements)
+
+An EKF on the FMU needs Jacobians: :meth:`FmuModel.jacobian` gives df/dx by central
+differences (11 more right-hand-side evaluations).
+"""
+
+from __future__ import annotations
+
+import ctypes
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from fmpy.fmi2 import FMU2Model
+
+from estimator.fmu import contract as C
+from estimator.fmu.loader import FmuSpec
+from estimator.params import VehicleParams
+from estimator.quarter_car import N_X, Array
+from vdyn.errors import FmuError
+
+_P = ctypes.c_void_p
+_N = ctypes.c_size_t
+_STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
+
+
+def _raw(dll: ctypes.CDLL, name: str, argtypes: list[Any]) -> Callable[..., int]:
+    """A fresh function pointer of the FMU's library with our own (address-only) signature."""
+    try:
+        f = dll[name]
+    except AttributeError as err:
+        raise FmuError(f"the FMU's binary does not export {name}") from err
+    f.argtypes = argtypes
+    f.restype = ctypes.c_int
+    return f
+
+
+class FmuModel:
+    """One corner's quarter car evaluated by an FMI 2.0 / 3.0 Model Exchange FMU.
+
+    Parameters
+    ----------
+    spec : FmuSpec
+        A checked FMU (:func:`estimator.fmu.loader.open_fmu`).
+    params : VehicleParams
+        Set as the FMU's parameters before initialisation (the ``[vehicle]`` table).
+    instance_name : str
+        The FMI instance name (the corner, e.g. "FL").
+    """
+
+    def __init__(self, spec: FmuSpec, params: VehicleParams, instance_name: str = "vdyn") -> None:
+        if len(params.damper_velocity) > spec.max_points:
+            raise FmuError(f"{spec.path}: the damper map has {len(params.damper_velocity)} "
+                           f"points, the FMU at most {spec.max_points}")
+        self.spec = spec
+        self.params = params
+        self.name = instance_name
+        self._perm = None if spec.perm == tuple(range(N_X)) else np.asarray(spec.perm)
+        self._inv = None if self._perm is None else np.argsort(self._perm)
+        self._vr_u = (ctypes.c_uint * 2)(*spec.vr_inputs)
+        self._vr_y = (ctypes.c_uint * 3)(*spec.vr_outputs[:3])
+        self._vr_tire = (ctypes.c_uint * 1)(spec.vr_outputs[3])
+        self._u = (ctypes.c_double * 2)()
+        self._last_u: tuple[float, float] | None = None
+        self._fmu = self._instantiate()
+
+    # -- set-up (through FMPy) ---------------------------------------------------------------
+
+    def _instantiate(self) -> Any:
+        s = self.spec
+        try:
+            if s.fmi_version == 2:
+                fmu = FMU2Model(guid=s.guid, unzipDirectory=str(s.unzipdir),
+                                modelIdentifier=s.model_identifier, instanceName=self.name)
+                fmu.instantiate()
+                fmu.setupExperiment(startTime=0.0)
+                self._set_parameters(fmu.setReal, fmu.setInteger)
+                fmu.enterInitializationMode()
+                fmu.exitInitializationMode()
+                while fmu.newDiscreteStates()[0]:
+                    pass
+                fmu.enterContinuousTimeMode()
+                self._bind2(fmu)
+            else:
+                from estimator.fmu.model3 import instantiate3
+
+                fmu = instantiate3(self)
+        except FmuError:
+            raise
+        except Exception as err:  # fmpy raises plain Exception / FMICallException
+            raise FmuError(f"{s.path}: cannot instantiate the FMU ({self.name}): {err}") from err
+        return fmu
+
+    def _set_parameters(self, set_real: Callable[..., Any], set_int: Callable[..., Any]) -> None:
+        p, s = self.params, self.spec
+        n = len(p.damper_velocity)
+        set_real(list(s.vr_params), [float(getattr(p, k)) for k in C.PARAMETERS])
+        set_int([s.vr_n_points], [n])
+        set_real(list(s.vr_damper_v[:n]), [float(v) for v in p.damper_velocity])
+        set_real(list(s.vr_damper_f[:n]), [float(f) for f in p.damper_force])
+
+    def _bind2(self, fmu: FMU2Model) -> None:
+        self._c = fmu.component
+        self._fmi3 = False
+        self._set_x = _raw(fmu.dll, "fmi2SetContinuousStates", [_P, _P, _N])
+        self._get_der = _raw(fmu.dll, "fmi2GetDerivatives", [_P, _P, _N])
+        self._set_real = _raw(fmu.dll, "fmi2SetReal", [_P, _P, _N, _P])
+        self._get_real = _raw(fmu.dll, "fmi2GetReal", [_P, _P, _N, _P])
+
+    # -- the PredictionModel -----------------------------------------------------------------
+
+    def _inputs(self, v: float, xd_o: float) -> None:
+        if self._last_u != (v, xd_o):
+            self._u[0], self._u[1] = v, xd_o
+            vr, u = ctypes.addressof(self._vr_u), ctypes.addressof(self._u)
+            st = (self._set_real(self._c, vr, 2, u, 2) if self._fmi3
+                  else self._set_real(self._c, vr, 2, u))
+            self._check(st, "SetReal(v, xd_o)")
+            self._last_u = (v, xd_o)
+
+    def _check(self, status: int, what: str) -> None:
+        if status > 1:
+            self._last_u = None
+            label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
+            raise FmuError(f"{self.spec.path}: {what} failed in instance {self.name} ({label})")
+
+    def _rows(self, x: Array, v: float, xd_o: float, vr: Any, width: int) -> Array:
+        """SetContinuousStates for every row of ``x`` (..., 5), then GetDerivatives
+        (``vr`` None) or GetReal of the ``width`` value references ``vr``."""
+        x = np.asarray(x, dtype=float)
+        xs = np.ascontiguousarray(x.reshape(-1, N_X) if self._perm is None
+                                  else x.reshape(-1, N_X)[:, self._perm])
+        out = np.empty((xs.shape[0], width))
+        self._inputs(float(v), float(xd_o))
+        c, set_x, n = self._c, self._set_x, xs.shape[0]
+        xa, oa, sx, so = xs.ctypes.data, out.ctypes.data, 8 * N_X, 8 * width
+        bad = 0
+        if vr is None:
+            get_der = self._get_der
+            for i in range(n):
+                bad |= set_x(c, xa + sx * i, N_X) | get_der(c, oa + so * i, N_X)
+        elif self._fmi3:
+            get, a = self._get_real, ctypes.addressof(vr)
+            for i in range(n):
+                bad |= set_x(c, xa + sx * i, N_X) | get(c, a, width, oa + so * i, width)
+        else:
+            get, a = self._get_real, ctypes.addressof(vr)
+            for i in range(n):
+                bad |= set_x(c, xa + sx * i, N_X) | get(c, a, width, oa + so * i)
+        if bad & ~1:
+            self._check(max(2, bad), "GetDerivatives" if vr is None else "GetReal")
+        return out.reshape(x.shape[:-1] + (width,))
+
+    def derivatives(self, x: Array, v: float, xd_o: float) -> Array:
+        """dx/dt at every row of ``x`` (..., 5) (paper eq. 6/12), via GetDerivatives."""
+        d = self._rows(x, v, xd_o, None, N_X)
+        return d if self._inv is None else d[..., self._inv]
+
+    def measurements(self, x: Array, v: float, xd_o: float) -> Array:
+        """y = [acc_b, acc_w, z_d] at every row of ``x`` (..., 5) (eq. 11), via GetReal."""
+        return self._rows(x, v, xd_o, self._vr_y, 3)
+
+    def tire_force(self, x: Array, v: float, xd_o: float) -> Array:
+        """The FMU's ``tire_force`` output, N, shape ``x.shape[:-1]``."""
+        return self._rows(x, v, xd_o, self._vr_tire, 1)[..., 0]
+
+    def jacobian(self, x: Array, v: float, xd_o: float, eps: float = 1e-6) -> Array:
+        """A = df/dx at one state (5,), (5, 5): central differences with a step ``eps`` scaled
+        by max(1, |x_j|) (the FMU's directional derivatives are not used by this backend)."""
+        x = np.asarray(x, dtype=float)
+        h = eps * np.maximum(1.0, np.abs(x))
+        X = np.concatenate((x + np.diag(h), x - np.diag(h)))
+        F = self.derivatives(X, v, xd_o)
+        return ((F[:N_X] - F[N_X:]) / (2.0 * h)).T
+
+    def close(self) -> None:
+        """Free the FMU instance (the model is unusable afterwards)."""
+        fmu, self._fmu = self._fmu, None
+        if fmu is not None:
+            try:
+                fmu.terminate()
+            finally:
+                fmu.freeInstance()
+
+
+__all__ = ["FmuModel"]
