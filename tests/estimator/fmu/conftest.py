@@ -1,0 +1,15 @@
+"""Fixtures of the FMU tests: the shipped quarter car built once per session (gcc)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from estimator.fmu.build import build_fmu
+
+
+@pytest.fixture(scope="session")
+def fmu2(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The FMI 2.0 Model Exchange FMU of ``vdyn fmu build``."""
+    return build_fmu(tmp_path_factory.mktemp("fmu") / "quarter_car.fmu", fmi_version=2)

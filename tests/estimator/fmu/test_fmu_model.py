@@ -1,0 +1,208 @@
+"""The built FMU: valid for FMPy, self-contained, and the same model as estimator/quarter_car.py."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy import read_model_description
+from fmpy.validation import validate_fmu
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from estimator import quarter_car as qc
+from estimator.fmu import contract as C
+from estimator.fmu import open_models
+from estimator.fmu.build import fmi_headers
+from estimator.fmu.loader import open_fmu
+from estimator.fmu.model import FmuModel
+from estimator.model import NativeModel
+from estimator.params import VehicleParams
+
+SCALE = np.array([0.05, 1.0, 0.05, 3.0, 0.05])  # typical |x|: m, m/s, m, m/s, m
+
+
+@pytest.fixture(scope="module")
+def spec(fmu2: Path):
+    return open_fmu(fmu2)
+
+
+@pytest.fixture(scope="module")
+def model(spec):
+    m = FmuModel(spec, VehicleParams(), "FL")
+    yield m
+    m.close()
+
+
+def test_fmpy_validate_passes(fmu2: Path) -> None:
+    assert validate_fmu(str(fmu2)) == []
+    proc = subprocess.run([sys.executable, "-m", "fmpy", "validate", str(fmu2)],
+                          capture_output=True, text=True, check=False)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "No problems found" in proc.stdout
+
+
+def test_archive_layout(fmu2: Path) -> None:
+    names = set(zipfile.ZipFile(fmu2).namelist())
+    assert {"modelDescription.xml", "binaries/linux64/vdyn_quarter_car.so",
+            "sources/quarter_car.c", "sources/quarter_car.h", "sources/fmi2_quarter_car.c",
+            "sources/model_guid.h"} <= names
+    md = read_model_description(str(fmu2))
+    assert md.fmiVersion == "2.0" and md.coSimulation is None
+    assert md.modelExchange.modelIdentifier == C.MODEL_IDENTIFIER
+    assert [u.variable.name for u in md.derivatives] == list(C.DERIVATIVES)
+
+
+def test_sources_compile_standalone(fmu2: Path, tmp_path: Path) -> None:
+    """sources/ is what a Modelica tool ships: it builds with only the FMI headers."""
+    with zipfile.ZipFile(fmu2) as zf:
+        zf.extractall(tmp_path)
+    src = tmp_path / "sources"
+    out = tmp_path / "rebuilt.so"
+    gcc = shutil.which("gcc") or "cc"
+    proc = subprocess.run([gcc, "-shared", "-fPIC", "-Werror", "-Wall", f"-I{src}",
+                           f"-I{fmi_headers()}", str(src / "quarter_car.c"),
+                           str(src / "fmi2_quarter_car.c"), "-o", str(out), "-lm"],
+                          capture_output=True, text=True, check=False)
+    assert proc.returncode == 0, proc.stderr
+    assert out.stat().st_size > 0
+
+
+def test_start_values_are_the_binary_defaults(fmu2: Path) -> None:
+    """modelDescription.xml starts == what the C code initialises == VehicleParams()."""
+    from fmpy.fmi2 import FMU2Model
+
+    s = open_fmu(fmu2)
+    md = read_model_description(str(fmu2))
+    fmu = FMU2Model(guid=s.guid, unzipDirectory=str(s.unzipdir),
+                    modelIdentifier=s.model_identifier, instanceName="defaults")
+    fmu.instantiate()
+    try:
+        for v in md.modelVariables:
+            if v.start is None:
+                continue
+            got = (fmu.getInteger if v.type == "Integer" else fmu.getReal)([v.valueReference])[0]
+            assert got == float(v.start), v.name
+        p = VehicleParams()
+        assert fmu.getReal(list(s.vr_params)) == [getattr(p, k) for k in C.PARAMETERS]
+    finally:
+        fmu.freeInstance()
+
+
+states = st.lists(st.floats(-3.0, 3.0), min_size=5, max_size=5).map(
+    lambda a: np.array(a) * SCALE)
+
+
+@settings(max_examples=200, deadline=None)
+@given(x=states, v=st.floats(0.0, 60.0), xd_o=st.floats(-2.0, 2.0))
+def test_derivatives_equal_native_at_random_states(model: FmuModel, x, v, xd_o) -> None:
+    native = NativeModel(model.params)
+    np.testing.assert_allclose(model.derivatives(x, v, xd_o), native.derivatives(x, v, xd_o),
+                               rtol=1e-13, atol=1e-12)
+    np.testing.assert_allclose(model.measurements(x, v, xd_o),
+                               native.measurements(x, v, xd_o), rtol=1e-13, atol=1e-15)
+    assert model.tire_force(x, v, xd_o) == pytest.approx(
+        float(qc.tire_force(x, v, xd_o, model.params)), rel=1e-13, abs=1e-9)
+
+
+@st.composite
+def vehicles(draw: st.DrawFn) -> VehicleParams:
+    n = draw(st.integers(2, C.MAX_POINTS))
+    steps = draw(st.lists(st.floats(0.01, 0.5), min_size=n - 1, max_size=n - 1))
+    v = np.concatenate(([-draw(st.floats(0.1, 1.5))], np.cumsum(steps)))
+    v = v - v[0] - draw(st.floats(0.1, 1.5)) * 0.5 * (v[-1] - v[0])
+    f = np.cumsum(draw(st.lists(st.floats(0.0, 800.0), min_size=n, max_size=n)))
+    f = f - f[np.argmin(np.abs(v))]
+    pos = st.floats(0.5, 2.0)
+    return VehicleParams(
+        body_mass=197.5 * draw(pos), wheel_mass=55.8 * draw(pos),
+        spring_stiffness=2e4 * draw(pos), tire_stiffness=2.69e5 * draw(pos),
+        tire_damping=650 * draw(pos), transmission_ratio=0.815 * draw(pos),
+        transmission_slope=draw(st.floats(-1.0, 1.0)), friction_force=draw(st.floats(0, 100)),
+        friction_epsilon=0.01 * draw(pos), road_beta=draw(st.floats(0.0, 0.5)),
+        damper_velocity=tuple(float(a) for a in v), damper_force=tuple(float(a) for a in f))
+
+
+@settings(max_examples=40, deadline=None)
+@given(p=vehicles(), data=st.data())
+def test_parameters_from_the_vehicle_table(spec, p: VehicleParams, data: st.DataObject) -> None:
+    """Every [vehicle] key (and a damper map of 2..32 points) reaches the FMU."""
+    m = FmuModel(spec, p, "random")
+    try:
+        X = np.stack([data.draw(states) for _ in range(11)])
+        X[:, qc.XD_W] *= 0.5  # damper speeds well inside and beyond the map
+        v, xd_o = data.draw(st.floats(0.0, 50.0)), data.draw(st.floats(-1.0, 1.0))
+        native = NativeModel(p)
+        np.testing.assert_allclose(m.derivatives(X, v, xd_o), native.derivatives(X, v, xd_o),
+                                   rtol=1e-12, atol=1e-10)
+        np.testing.assert_allclose(m.measurements(X, v, xd_o),
+                                   native.measurements(X, v, xd_o), rtol=1e-12, atol=1e-12)
+    finally:
+        m.close()
+
+
+def test_stack_shapes_and_rows_are_independent(model: FmuModel) -> None:
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(2, 11, 5)) * SCALE
+    d = model.derivatives(X, 20.0, 0.1)
+    assert d.shape == (2, 11, 5)
+    assert model.measurements(X, 20.0, 0.1).shape == (2, 11, 3)
+    assert model.tire_force(X, 20.0, 0.1).shape == (2, 11)
+    np.testing.assert_array_equal(d[1, 4], model.derivatives(X[1, 4], 20.0, 0.1))
+    np.testing.assert_array_equal(model.derivatives(X[::-1], 20.0, 0.1), d[::-1])
+
+
+def test_jacobian_by_central_differences(model: FmuModel) -> None:
+    p = model.params
+    x = np.array([0.01, 0.1, -0.005, -0.3, 0.002])
+    v = 15.0
+    A = model.jacobian(x, v, 0.0)
+    assert A[qc.X_B, qc.XD_B] == pytest.approx(1.0)
+    assert A[qc.X_W, qc.XD_W] == pytest.approx(1.0)
+    assert A[qc.X_G, qc.X_G] == pytest.approx(-p.road_beta * v)
+    k_wg = (p.tire_stiffness - p.tire_damping * p.road_beta * v) / p.wheel_mass
+    assert A[qc.XD_W, qc.X_G] == pytest.approx(k_wg, rel=1e-6)
+    # the body and wheel rows balance: the suspension forces depend on x_w - x_b only
+    assert A[qc.XD_B, qc.X_B] == pytest.approx(-A[qc.XD_B, qc.X_W], rel=1e-6)
+    h = 1e-7
+    for j in range(5):
+        e = np.zeros(5)
+        e[j] = h
+        col = (qc.derivatives(x + e, v, 0.0, p) - qc.derivatives(x - e, v, 0.0, p)) / (2 * h)
+        np.testing.assert_allclose(A[:, j], col, rtol=1e-4, atol=1e-4)
+
+
+def test_fmpy_simulation_agrees_with_native_rk4(fmu2: Path) -> None:
+    """A standard importer (FMPy's own solver) sees the same dynamics as the native model."""
+    from fmpy import simulate_fmu
+
+    x0 = np.array([0.02, 0.0, 0.0, 0.0, 0.0])
+    res = simulate_fmu(str(fmu2), start_time=0.0, stop_time=0.5, output_interval=0.004,
+                       start_values=dict(zip(C.STATES, x0, strict=True)) | {"v": 10.0},
+                       output=list(C.STATES), solver="CVode", relative_tolerance=1e-10)
+    x = x0
+    native = NativeModel(VehicleParams())
+    for _ in range(125):
+        x = qc.rk4_step(x, 10.0, 0.0, native.params, 0.004, substeps=8)
+    got = np.array([res[s][-1] for s in C.STATES])
+    np.testing.assert_allclose(got, x, atol=2e-5)
+
+
+def test_open_models_gives_one_instance_per_corner(fmu2: Path) -> None:
+    corners = [VehicleParams(body_mass=150.0 + 20 * k) for k in range(4)]
+    ms = open_models(fmu2, corners)
+    try:
+        assert [m.name for m in ms] == ["FL", "FR", "RL", "RR"]
+        x = np.array([0.01, 0.2, 0.0, -0.1, 0.0])
+        acc_b = [m.derivatives(x, 10.0, 0.0)[qc.XD_B] for m in ms]
+        want = [qc.derivatives(x, 10.0, 0.0, p)[qc.XD_B] for p in corners]
+        np.testing.assert_allclose(acc_b, want, rtol=1e-14)
+        assert len(set(acc_b)) == 4
+    finally:
+        for m in ms:
+            m.close()
