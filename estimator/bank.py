@@ -95,7 +95,7 @@ class EstimatorBank:
         if backend == "numpy":
             self._filters = self._make_filters(models)
         else:
-            from estimator.kernels import CompiledBank
+            from estimator.compiled import CompiledBank
 
             self._compiled = CompiledBank(config, self.corners, self.health)
 
@@ -130,7 +130,11 @@ class EstimatorBank:
         if self.kind != "srukf_xo":
             xd_o = np.zeros(N_CORNER)  # ignored: a missing obstacle sensor is no fault
         if self.backend == "numba":
-            return self._compiled.step(y, valid, v, xd_o)
+            x, std, tire, nis, reset, conv = self._compiled.step(
+                np.ascontiguousarray(y), np.ascontiguousarray(valid), v,
+                np.ascontiguousarray(xd_o))
+            return BankOutput(x, std, x[:, qc.XD_B].copy(), x[:, qc.XD_W].copy(), tire, reset,
+                              nis, conv)
         return self._step_numpy(y, valid, v, xd_o)
 
     def _step_numpy(self, y: Array, valid: np.ndarray, v: float, xd_o: Array) -> BankOutput:

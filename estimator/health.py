@@ -73,10 +73,12 @@ class Health:
         self.gates = nis_gates(config.nis_gate_probability)
         self.reset_steps = config.nis_reset_steps
         self.converge_steps = converge_steps(config)
-        self.fail_count = np.zeros(n_corner, dtype=np.int64)
-        self.since_reset = np.zeros(n_corner, dtype=np.int64)
-        self.reset_counts = np.zeros(n_corner, dtype=np.int64)
-        self.last_cause = np.zeros(n_corner, dtype=np.int64)
+        # one (n, 4) array, shared with the compiled kernels; the attributes are column views
+        self.counters = np.zeros((n_corner, 4), dtype=np.int64)
+        self.fail_count = self.counters[:, 0]
+        self.since_reset = self.counters[:, 1]
+        self.reset_counts = self.counters[:, 2]
+        self.last_cause = self.counters[:, 3]
 
     def judge(self, c: int, healthy: bool, nis: float, dof: int) -> int:
         """The reset cause of corner ``c`` after a step (``CAUSE_NONE``: keep going)."""

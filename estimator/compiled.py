@@ -1,0 +1,103 @@
+"""The compiled backend of the bank: packs parameters into plain arrays, owns the preallocated
+state and work buffers, and calls :func:`estimator.kernels.bank_step` once per sample.
+
+Packing (indices in :mod:`estimator.kernels`): a model row per corner
+``[m_b, m_w, k_b, k_w, d_w, i_a, i_b, F_f,const, epsilon_f, beta, n_points, v_1..v_N, F_1..F_N]``
+(maps padded to the longest one), a float constant vector ``[T_s, gamma, W0m, W0c, Wi, sqrt(Q)
+diag (5), sqrt(R) diag (3), sqrt(P_ini) diag (5), NIS gates dof 0..3]`` and an int vector
+``[substeps, redraw, nis_reset_steps, converge_steps]``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from estimator import health as hl
+from estimator import kernels as kn
+from estimator.params import EstimatorConfig, VehicleParams
+from estimator.sigma_points import Array, merwe_weights
+
+
+def pack_models(corners: Sequence[VehicleParams]) -> Array:
+    """(n_corner, P_MAP + 2 N) model rows."""
+    n_map = max(len(p.damper_velocity) for p in corners)
+    M = np.zeros((len(corners), kn.P_MAP + 2 * n_map))
+    for c, p in enumerate(corners):
+        M[c, :kn.P_MAP] = (p.body_mass, p.wheel_mass, p.spring_stiffness, p.tire_stiffness,
+                           p.tire_damping, p.transmission_ratio, p.transmission_slope,
+                           p.friction_force, p.friction_epsilon, p.road_beta,
+                           len(p.damper_velocity))
+        n = len(p.damper_velocity)
+        M[c, kn.P_MAP:kn.P_MAP + n] = p.damper_velocity
+        M[c, kn.P_MAP + n_map:kn.P_MAP + n_map + n] = p.damper_force
+    return M
+
+
+def pack_consts(config: EstimatorConfig) -> Array:
+    """The float constants of the kernels."""
+    w = merwe_weights(kn.NX, config.sigma_alpha, config.sigma_beta, config.sigma_kappa)
+    C = np.zeros(kn.N_CONSTS)
+    C[kn.C_DT] = config.sample_time
+    C[kn.C_GAMMA] = w.gamma
+    C[kn.C_W0M] = w.Wm[0]
+    C[kn.C_W0C] = w.Wc[0]
+    C[kn.C_WI] = w.Wm[1]
+    C[kn.C_SQQ:kn.C_SQQ + 5] = config.process_noise
+    C[kn.C_SQR:kn.C_SQR + 3] = config.measurement_noise
+    C[kn.C_SINI:kn.C_SINI + 5] = np.sqrt(config.initial_covariance_factor) * np.asarray(
+        config.process_noise)
+    C[kn.C_GATE:kn.C_GATE + 4] = hl.nis_gates(config.nis_gate_probability)
+    return C
+
+
+def pack_iconsts(config: EstimatorConfig, redraw: bool = True) -> np.ndarray:
+    """The int constants of the kernels."""
+    return np.array([config.integration_substeps, int(redraw), config.nis_reset_steps,
+                     hl.converge_steps(config)], dtype=np.int64)
+
+
+class CompiledBank:
+    """State and buffers of the compiled four-corner filters (SR-UKF, SR-UKF_xo or EKF).
+
+    ``S`` holds lower factors S_x (SR-UKF) or covariances P (EKF); ``aux`` the EKF's damper
+    history [z_last, age, rate]; the health counters are those of the ``health`` object.
+    """
+
+    def __init__(self, config: EstimatorConfig, corners: Sequence[VehicleParams],
+                 health: hl.Health, redraw: bool = True) -> None:
+        n = len(corners)
+        self.ekf = config.kind == "ekf"
+        self.M = pack_models(corners)
+        self.C = pack_consts(config)
+        self.I = pack_iconsts(config, redraw)
+        self.H = health.counters
+        self.x = np.zeros((n, kn.NX))
+        self.S = np.zeros((n, kn.NX, kn.NX))
+        self.aux = np.zeros((n, 3))
+        self.work = np.zeros(kn.N_WORK)
+        for c in range(n):
+            self.reset(c)
+
+    def reset(self, c: int) -> None:
+        """The safe state of corner ``c`` (health counters are the caller's)."""
+        kn._reset_corner(self.ekf, self.x[c], self.S[c], self.aux[c], self.C)
+
+    def step(self, y: Array, valid: np.ndarray, v: float, xd_o: Array
+             ) -> tuple[Array, Array, Array, Array, np.ndarray, np.ndarray]:
+        """One sample; returns fresh (x, std, tire_force, nis, reset, converged)."""
+        n = self.x.shape[0]
+        out_x = np.empty((n, kn.NX))
+        out_std = np.empty((n, kn.NX))
+        out_tire = np.empty(n)
+        out_nis = np.empty(n)
+        out_reset = np.empty(n, dtype=np.bool_)
+        out_conv = np.empty(n, dtype=np.bool_)
+        kn.bank_step(self.ekf, self.x, self.S, self.aux, self.H, y, valid, v, xd_o, self.M,
+                     self.C, self.I, self.work, out_x, out_std, out_tire, out_nis, out_reset,
+                     out_conv)
+        return out_x, out_std, out_tire, out_nis, out_reset, out_conv
+
+
+__all__ = ["CompiledBank", "pack_models", "pack_consts", "pack_iconsts"]

@@ -1,0 +1,618 @@
+"""Compiled SR-UKF / SR-UKF_xo / EKF steps of all four corners in one call (numba).
+
+The kernels take plain arrays (packed and owned by :class:`estimator.compiled.CompiledBank`):
+a model row per corner, the filter constants, the state (x, S_x or P, damper history), the health counters of
+:class:`estimator.health.Health`, a preallocated work buffer, and the output arrays. They
+implement exactly the algorithms of :class:`~estimator.srukf.SRUKF` and
+:class:`~estimator.ekf.EKF` (step numbers refer to their docstrings) and the rules of
+:mod:`estimator.health`; the tests check them against those NumPy references to 1e-12.
+
+Every ``@njit`` function lives in this one file: numba's ``cache=True`` keys a cached function
+on its own source file, so a kernel inlining helpers from another file could be served stale.
+"""
+
+from __future__ import annotations
+
+import math
+from numba import njit
+
+from estimator import health as hl
+from estimator.params import GRAVITY
+
+# model row (per corner)
+P_MB, P_MW, P_KB, P_KW, P_DW, P_IA, P_IB, P_FFC, P_EPS, P_BETA, P_NPTS = range(11)
+P_MAP = 11
+# float constants
+C_DT, C_GAMMA, C_W0M, C_W0C, C_WI = range(5)
+C_SQQ, C_SQR, C_SINI, C_GATE = 5, 10, 13, 18
+N_CONSTS = 22
+# int constants
+I_SUB, I_REDRAW, I_RESET, I_CONV = range(4)
+N_WORK = 512
+NX = 5
+NS = 2 * NX + 1
+
+
+# --- the model (quarter_car.py) ----------------------------------------------------------------
+
+@njit(cache=True)
+def _damper_map(vd, m):
+    n = int(m[P_NPTS])
+    V = m[P_MAP:P_MAP + n]
+    nm = (m.shape[0] - P_MAP) // 2
+    F = m[P_MAP + nm:P_MAP + nm + n]
+    if vd < V[0]:
+        return F[0] + (F[1] - F[0]) / (V[1] - V[0]) * (vd - V[0])
+    if vd > V[n - 1]:
+        return F[n - 1] + (F[n - 1] - F[n - 2]) / (V[n - 1] - V[n - 2]) * (vd - V[n - 1])
+    k = 0
+    while k < n - 2 and vd >= V[k + 1]:
+        k += 1
+    if vd == V[k + 1]:
+        return F[k + 1]
+    return (F[k + 1] - F[k]) / (V[k + 1] - V[k]) * (vd - V[k]) + F[k]
+
+
+@njit(cache=True)
+def _derivs(x, v, xdo, m, out):
+    """dx/dt, eq. 6/12 (quarter_car.derivatives)."""
+    dx = x[2] - x[0]
+    dv = x[3] - x[1]
+    i_wb = m[P_IA] + m[P_IB] * dx  # eq. 1
+    F_s = m[P_KB] * (i_wb * i_wb) * dx
+    F_d = i_wb * _damper_map(i_wb * dv, m)  # eq. 9
+    F_f = i_wb * m[P_FFC] * math.tanh(dv / m[P_EPS])  # eq. 10
+    xd_g = -m[P_BETA] * v * x[4] + xdo  # eq. 8 / 12
+    F_st = m[P_KW] * (x[4] - x[2])
+    F_dt = m[P_DW] * (xd_g - x[3])
+    out[0] = x[1]
+    out[1] = (F_s + F_d + F_f) / m[P_MB]
+    out[2] = x[3]
+    out[3] = (-F_s - F_d + F_st + F_dt - F_f) / m[P_MW]
+    out[4] = xd_g
+
+
+@njit(cache=True)
+def _rk4(x, v, xdo, m, dt, sub, w):
+    """In place: x <- RK4 step (model.rk4); w is (5, 5) scratch."""
+    h = dt / sub
+    k1, k2, k3, k4, t = w[0], w[1], w[2], w[3], w[4]
+    for _ in range(sub):
+        _derivs(x, v, xdo, m, k1)
+        for j in range(NX):
+            t[j] = x[j] + 0.5 * h * k1[j]
+        _derivs(t, v, xdo, m, k2)
+        for j in range(NX):
+            t[j] = x[j] + 0.5 * h * k2[j]
+        _derivs(t, v, xdo, m, k3)
+        for j in range(NX):
+            t[j] = x[j] + h * k3[j]
+        _derivs(t, v, xdo, m, k4)
+        for j in range(NX):
+            x[j] = x[j] + (h / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+
+
+@njit(cache=True)
+def _meas(x, v, xdo, m, d, out):
+    """y = [xdd_b, xdd_w, z_d] (eq. 11); d is (5,) scratch."""
+    _derivs(x, v, xdo, m, d)
+    out[0] = d[1]
+    out[1] = d[3]
+    out[2] = (m[P_IA] + m[P_IB] * (x[2] - x[0])) * (x[0] - x[2])
+
+
+@njit(cache=True)
+def _tire_force(x, v, xdo, m):
+    xd_g = -m[P_BETA] * v * x[4] + xdo
+    F = ((m[P_MB] + m[P_MW]) * GRAVITY + m[P_KW] * (x[4] - x[2]) + m[P_DW] * (xd_g - x[3]))
+    return max(F, 0.0)
+
+
+# --- square-root linear algebra (sigma_points.py) ------------------------------------------------
+
+@njit(cache=True)
+def _tria(A, rows, n, L):
+    """L (n, n) lower, L L^T = A^T A, diag >= 0, by Householder QR of A[:rows, :n] (destroyed)."""
+    for k in range(n):
+        s = 0.0
+        for i in range(k + 1, rows):
+            s += A[i, k] * A[i, k]
+        a = A[k, k]
+        nrm = math.sqrt(a * a + s)
+        if nrm == 0.0:
+            continue
+        v0 = a - nrm if a <= 0.0 else -s / (a + nrm)  # v = a - nrm e1 (Parlett), R_kk = +nrm
+        vtv = v0 * v0 + s
+        if vtv > 0.0:
+            for j in range(k + 1, n):
+                t = v0 * A[k, j]
+                for i in range(k + 1, rows):
+                    t += A[i, k] * A[i, j]
+                t = 2.0 * t / vtv
+                A[k, j] -= t * v0
+                for i in range(k + 1, rows):
+                    A[i, j] -= t * A[i, k]
+        A[k, k] = nrm
+    for i in range(n):
+        for j in range(n):
+            L[i, j] = A[j, i] if j <= i else 0.0
+
+
+@njit(cache=True)
+def _cholupdate(L, v, sign, n):
+    """In place L L^T + sign v v^T (v destroyed); False when a downdate loses definiteness."""
+    for k in range(n):
+        r2 = L[k, k] * L[k, k] + sign * v[k] * v[k]
+        if not r2 > 0.0:
+            return False
+        r = math.sqrt(r2)
+        c = r / L[k, k]
+        s = v[k] / L[k, k]
+        L[k, k] = r
+        for i in range(k + 1, n):
+            L[i, k] = (L[i, k] + sign * s * v[i]) / c
+            v[i] = c * v[i] - s * L[i, k]
+    return True
+
+
+@njit(cache=True)
+def _weighted_update(L, d, w, n):
+    if w == 0.0:
+        return True
+    sw = math.sqrt(abs(w))
+    for i in range(n):
+        d[i] *= sw
+    return _cholupdate(L, d, 1.0 if w > 0.0 else -1.0, n)
+
+
+@njit(cache=True)
+def _sigma(x, S, gamma, X):
+    for j in range(NX):
+        X[0, j] = x[j]
+    for i in range(NX):
+        for j in range(NX):
+            X[1 + i, j] = x[j] + gamma * S[j, i]
+            X[1 + NX + i, j] = x[j] - gamma * S[j, i]
+
+
+@njit(cache=True)
+def _fwd(L, b, m):
+    """In place b <- L^-1 b (L lower m x m)."""
+    for i in range(m):
+        t = b[i]
+        for k in range(i):
+            t -= L[i, k] * b[k]
+        b[i] = t / L[i, i]
+
+
+@njit(cache=True)
+def _bwd_t(L, b, m):
+    """In place b <- L^-T b."""
+    for i in range(m - 1, -1, -1):
+        t = b[i]
+        for k in range(i + 1, m):
+            t -= L[k, i] * b[k]
+        b[i] = t / L[i, i]
+
+
+# --- SR-UKF (srukf.py, steps 1-14) -------------------------------------------------------------
+
+@njit(cache=True)
+def _srukf_predict(x, S, v, xdo, m, C, I, work):
+    """Steps 1-5 in place; returns False when the 0th-point downdate fails."""
+    gamma, W0m, W0c, Wi = C[C_GAMMA], C[C_W0M], C[C_W0C], C[C_WI]
+    X = work[0:55].reshape((NS, NX))
+    A = work[55:130].reshape((3 * NX, NX))
+    rk = work[130:155].reshape((5, NX))
+    d = work[155:160]
+    _sigma(x, S, gamma, X)  # 1.
+    for i in range(NS):
+        _rk4(X[i], v, xdo, m, C[C_DT], I[I_SUB], rk)  # 2.
+    for j in range(NX):  # 3.
+        t = W0m * X[0, j]
+        for i in range(1, NS):
+            t += Wi * X[i, j]
+        x[j] = t
+    sw = math.sqrt(Wi)
+    for i in range(2 * NX):  # 4.
+        for j in range(NX):
+            A[i, j] = sw * (X[1 + i, j] - x[j])
+    for i in range(NX):
+        for j in range(NX):
+            A[2 * NX + i, j] = C[C_SQQ + i] if i == j else 0.0
+    _tria(A, 3 * NX, NX, S)
+    for j in range(NX):
+        d[j] = X[0, j] - x[j]
+    return _weighted_update(S, d, W0c, NX)  # 5.
+
+
+@njit(cache=True)
+def _srukf_corner(x, S, y, valid, v, xdo, m, C, I, work):
+    """One SR-UKF step of a corner in place; returns (nis, dof, ok)."""
+    if not _srukf_predict(x, S, v, xdo, m, C, I, work):
+        return 0.0, 0, False
+    mv = 0
+    for k in range(3):
+        if valid[k]:
+            mv += 1
+    if mv == 0:
+        return 0.0, 0, True
+    gamma, W0m, W0c, Wi = C[C_GAMMA], C[C_W0M], C[C_W0C], C[C_WI]
+    X = work[0:55].reshape((NS, NX))
+    A = work[55:130].reshape((3 * NX, NX))
+    d = work[155:160]
+    Y = work[160:193].reshape((NS, 3))
+    yt, yh, nu = work[193:196], work[196:199], work[199:202]
+    Sy = work[202:211].reshape((3, 3))
+    Pxy = work[211:226].reshape((NX, 3))
+    K = work[226:241].reshape((NX, 3))
+    b = work[241:244]
+    if I[I_REDRAW]:
+        _sigma(x, S, gamma, X)  # 6.
+    for i in range(NS):  # 7.
+        _meas(X[i], v, xdo, m, d, yt)
+        c = 0
+        for k in range(3):
+            if valid[k]:
+                Y[i, c] = yt[k]
+                c += 1
+    for c in range(mv):  # 8.
+        t = W0m * Y[0, c]
+        for i in range(1, NS):
+            t += Wi * Y[i, c]
+        yh[c] = t
+    sw = math.sqrt(Wi)
+    for i in range(2 * NX):  # 9.
+        for c in range(mv):
+            A[i, c] = sw * (Y[1 + i, c] - yh[c])
+    c = 0
+    for k in range(3):
+        if valid[k]:
+            for c2 in range(mv):
+                A[2 * NX + c, c2] = C[C_SQR + k] if c2 == c else 0.0
+            nu[c] = y[k] - yh[c]
+            c += 1
+    _tria(A, 2 * NX + mv, mv, Sy)
+    for c in range(mv):
+        b[c] = Y[0, c] - yh[c]
+    if not _weighted_update(Sy, b, W0c, mv):
+        return 0.0, mv, False
+    for j in range(NX):  # 10.
+        for c in range(mv):
+            t = W0c * (X[0, j] - x[j]) * (Y[0, c] - yh[c])
+            for i in range(1, NS):
+                t += Wi * (X[i, j] - x[j]) * (Y[i, c] - yh[c])
+            Pxy[j, c] = t
+    for j in range(NX):  # 11. K = (P_xy / S_y^T) / S_y
+        for c in range(mv):
+            b[c] = Pxy[j, c]
+        _fwd(Sy, b, mv)
+        _bwd_t(Sy, b, mv)
+        for c in range(mv):
+            K[j, c] = b[c]
+    for j in range(NX):  # 12.
+        t = 0.0
+        for c in range(mv):
+            t += K[j, c] * nu[c]
+        x[j] += t
+    for c in range(mv):  # 13. U = K S_y, downdate column by column
+        for j in range(NX):
+            t = 0.0
+            for k in range(c, mv):
+                t += K[j, k] * Sy[k, c]
+            d[j] = t
+        if not _cholupdate(S, d, -1.0, NX):
+            return 0.0, mv, False
+    for c in range(mv):  # 14.
+        b[c] = nu[c]
+    _fwd(Sy, b, mv)
+    nis = 0.0
+    for c in range(mv):
+        nis += b[c] * b[c]
+    return nis, mv, True
+
+
+# --- health (health.py) ------------------------------------------------------------------------
+
+@njit(cache=True)
+def _inputs_finite(y, valid, v, xdo):
+    if not (math.isfinite(v) and math.isfinite(xdo)):
+        return False
+    for k in range(3):
+        if valid[k] and not math.isfinite(y[k]):
+            return False
+    return True
+
+
+@njit(cache=True)
+def _finite(a):
+    for e in a.flat:
+        if not math.isfinite(e):
+            return False
+    return True
+
+
+@njit(cache=True)
+def _judge(H, c, healthy, nis, dof, C, I):
+    """Health.judge + Health.record on the counters H (n, 4): fail, since, resets, cause."""
+    cause = hl.CAUSE_NONE if healthy else hl.CAUSE_NUMERIC
+    if healthy:
+        if dof > 0:
+            if nis > C[C_GATE + dof]:
+                H[c, 0] += 1
+            else:
+                H[c, 0] = 0
+        if H[c, 0] >= I[I_RESET]:
+            cause = hl.CAUSE_NIS
+    return cause
+
+
+@njit(cache=True)
+def _record(H, c, cause):
+    if cause == hl.CAUSE_NONE:
+        H[c, 1] += 1
+    else:
+        H[c, 0] = 0
+        H[c, 1] = 0
+        H[c, 2] += 1
+        H[c, 3] = cause
+
+
+# --- EKF (jacobians.py, ekf.py, steps 1-8) -----------------------------------------------------
+
+@njit(cache=True)
+def _f_ekf(x, u, v, xdo, m, out):
+    dx = x[2] - x[0]
+    i_wb = m[P_IA] + m[P_IB] * dx
+    F_s = m[P_KB] * (i_wb * i_wb) * dx
+    F_d = i_wb * u
+    xd_g = -m[P_BETA] * v * x[4] + xdo
+    F_st = m[P_KW] * (x[4] - x[2])
+    F_dt = m[P_DW] * (xd_g - x[3])
+    out[0] = x[1]
+    out[1] = (F_s + F_d) / m[P_MB]
+    out[2] = x[3]
+    out[3] = (-F_s - F_d + F_st + F_dt) / m[P_MW]
+    out[4] = xd_g
+
+
+@njit(cache=True)
+def _jac_f(x, u, v, m, A):
+    dx = x[2] - x[0]
+    i_wb = m[P_IA] + m[P_IB] * dx
+    g = m[P_KB] * (i_wb * i_wb + 2.0 * i_wb * m[P_IB] * dx) + m[P_IB] * u
+    A[:, :] = 0.0
+    A[0, 1] = 1.0
+    A[1, 0] = -g / m[P_MB]
+    A[1, 2] = g / m[P_MB]
+    A[2, 3] = 1.0
+    A[3, 0] = g / m[P_MW]
+    A[3, 2] = (-g - m[P_KW]) / m[P_MW]
+    A[3, 3] = -m[P_DW] / m[P_MW]
+    A[3, 4] = (m[P_KW] - m[P_DW] * m[P_BETA] * v) / m[P_MW]
+    A[4, 4] = -m[P_BETA] * v
+
+
+@njit(cache=True)
+def _stage(A, c, dprev, d):
+    """d = A (I + c dprev), 5 x 5."""
+    for i in range(NX):
+        for j in range(NX):
+            t = A[i, j]
+            for k in range(NX):
+                t += A[i, k] * c * dprev[k, j]
+            d[i, j] = t
+
+
+@njit(cache=True)
+def _rk4_jac(x, u, v, xdo, m, dt, sub, Phi, w):
+    """x <- RK4 step of f_ekf, Phi <- its Jacobian; w is (12, 5, 5) scratch."""
+    h = dt / sub
+    k, t, A, D, M = w[0], w[1, 0], w[2], w[3:7], w[7]
+    for i in range(NX):
+        for j in range(NX):
+            Phi[i, j] = 1.0 if i == j else 0.0
+    for _ in range(sub):
+        _f_ekf(x, u, v, xdo, m, k[0])
+        _jac_f(x, u, v, m, D[0])
+        for s in range(1, 4):
+            cs = 1.0 if s == 3 else 0.5
+            for j in range(NX):
+                t[j] = x[j] + cs * h * k[s - 1, j]
+            _f_ekf(t, u, v, xdo, m, k[s])
+            _jac_f(t, u, v, m, A)
+            _stage(A, cs * h, D[s - 1], D[s])
+        for j in range(NX):
+            x[j] = x[j] + (h / 6.0) * (k[0, j] + 2.0 * k[1, j] + 2.0 * k[2, j] + k[3, j])
+        for i in range(NX):
+            for j in range(NX):
+                M[i, j] = (1.0 if i == j else 0.0) + (h / 6.0) * (
+                    D[0, i, j] + 2.0 * D[1, i, j] + 2.0 * D[2, i, j] + D[3, i, j])
+        for i in range(NX):
+            for j in range(NX):
+                s2 = 0.0
+                for q in range(NX):
+                    s2 += M[i, q] * Phi[q, j]
+                A[i, j] = s2
+        Phi[:, :] = A
+
+
+@njit(cache=True)
+def _chol(A, n, L):
+    """L lower with L L^T = A[:n, :n]; False when A is not positive definite."""
+    for j in range(n):
+        s = A[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        if not s > 0.0:
+            return False
+        L[j, j] = math.sqrt(s)
+        for i in range(j + 1, n):
+            t = A[i, j]
+            for k in range(j):
+                t -= L[i, k] * L[j, k]
+            L[i, j] = t / L[j, j]
+        for i in range(j):
+            L[i, j] = 0.0
+    return True
+
+
+@njit(cache=True)
+def _ekf_corner(x, P, aux, y, valid, v, xdo, m, C, I, work):
+    """One EKF step of a corner in place (aux = [z_last, age, rate]); returns (nis, dof, ok)."""
+    dt = C[C_DT]
+    w = work[0:300].reshape((12, NX, NX))
+    Phi, T, Hm, KH = w[8], w[9], w[10, 0:3], w[11]
+    f, nu, b = work[300:305], work[305:308], work[308:311]
+    Sm, L = work[311:320].reshape((3, 3)), work[320:329].reshape((3, 3))
+    HP, K = work[329:344].reshape((3, NX)), work[344:359].reshape((NX, 3))
+    if valid[2]:  # 1. fictitious damper input from the z_d rate
+        if aux[1] > 0:
+            aux[2] = (y[2] - aux[0]) / (aux[1] * dt)
+        aux[0] = y[2]
+        aux[1] = 1.0
+    elif aux[1] > 0:
+        aux[1] += 1.0
+    u = _damper_map(-aux[2], m)
+    _rk4_jac(x, u, v, xdo, m, dt, I[I_SUB], Phi, w)  # 2.
+    for i in range(NX):  # 3. P = Phi P Phi' + Q
+        for j in range(NX):
+            t = 0.0
+            for k in range(NX):
+                t += Phi[i, k] * P[k, j]
+            T[i, j] = t
+    for i in range(NX):
+        for j in range(NX):
+            t = 0.0
+            for k in range(NX):
+                t += T[i, k] * Phi[j, k]
+            P[i, j] = t + (C[C_SQQ + i] ** 2 if i == j else 0.0)
+    mv = 0
+    _f_ekf(x, u, v, xdo, m, f)
+    _jac_f(x, u, v, m, T)
+    e = x[0] - x[2]
+    i_wb = m[P_IA] - m[P_IB] * e
+    for k in range(3):  # 4. H, nu of the valid rows
+        if valid[k]:
+            if k < 2:
+                Hm[mv, :] = T[2 * k + 1, :]
+                nu[mv] = y[k] - f[2 * k + 1]
+            else:
+                Hm[mv, :] = 0.0
+                Hm[mv, 0] = i_wb - m[P_IB] * e
+                Hm[mv, 2] = -i_wb + m[P_IB] * e
+                nu[mv] = y[k] - i_wb * e
+            b[mv] = C[C_SQR + k] ** 2
+            mv += 1
+    if mv == 0:
+        return 0.0, 0, True
+    for a in range(mv):
+        for j in range(NX):
+            t = 0.0
+            for k in range(NX):
+                t += Hm[a, k] * P[k, j]
+            HP[a, j] = t
+    for a in range(mv):
+        for c in range(mv):
+            t = 0.0
+            for k in range(NX):
+                t += HP[a, k] * Hm[c, k]
+            Sm[a, c] = t + (b[a] if a == c else 0.0)
+    if not _chol(Sm, mv, L):
+        return 0.0, mv, False
+    for j in range(NX):  # 5. K = P H' S^-1
+        for a in range(mv):
+            f[a] = HP[a, j]
+        _fwd(L, f, mv)
+        _bwd_t(L, f, mv)
+        for a in range(mv):
+            K[j, a] = f[a]
+    for j in range(NX):  # 6.
+        t = 0.0
+        for a in range(mv):
+            t += K[j, a] * nu[a]
+        x[j] += t
+    for i in range(NX):  # 7. Joseph form
+        for j in range(NX):
+            t = 1.0 if i == j else 0.0
+            for a in range(mv):
+                t -= K[i, a] * Hm[a, j]
+            KH[i, j] = t
+    for i in range(NX):
+        for j in range(NX):
+            t = 0.0
+            for k in range(NX):
+                t += KH[i, k] * P[k, j]
+            T[i, j] = t
+    for i in range(NX):
+        for j in range(NX):
+            t = 0.0
+            for k in range(NX):
+                t += T[i, k] * KH[j, k]
+            for a in range(mv):
+                t += K[i, a] * b[a] * K[j, a]
+            P[i, j] = t
+    for a in range(mv):  # 8.
+        f[a] = nu[a]
+    _fwd(L, f, mv)
+    nis = 0.0
+    for a in range(mv):
+        nis += f[a] * f[a]
+    return nis, mv, True
+
+
+# --- the four corners ----------------------------------------------------------------------------
+
+@njit(cache=True)
+def bank_step(ekf, x, S, aux, H, y, valid, v, xdo, M, C, I, work,
+              out_x, out_std, out_tire, out_nis, out_reset, out_conv):
+    """One sample of every corner: the filter step, the health rules, the outputs.
+
+    ``S`` holds the lower factors S_x (SR-UKF) or the covariances P (EKF, ``ekf = True``).
+    """
+    for c in range(x.shape[0]):
+        cause = hl.CAUSE_NONE if _inputs_finite(y[c], valid[c], v, xdo[c]) else hl.CAUSE_INPUT
+        nis = 0.0
+        if cause == hl.CAUSE_NONE:
+            if ekf:
+                nis, dof, ok = _ekf_corner(x[c], S[c], aux[c], y[c], valid[c], v, xdo[c], M[c],
+                                           C, I, work)
+                Lp = work[400:425].reshape((NX, NX))
+                ok = ok and _finite(x[c]) and math.isfinite(nis) and _chol(S[c], NX, Lp)
+            else:
+                nis, dof, ok = _srukf_corner(x[c], S[c], y[c], valid[c], v, xdo[c], M[c], C, I,
+                                             work)
+                ok = ok and _finite(x[c]) and _finite(S[c]) and math.isfinite(nis)
+                for j in range(NX):
+                    ok = ok and S[c, j, j] > 0.0
+            cause = _judge(H, c, ok, nis, dof, C, I)
+        _record(H, c, cause)
+        u = xdo[c]
+        if cause != hl.CAUSE_NONE:
+            _reset_corner(ekf, x[c], S[c], aux[c], C)
+            nis = 0.0
+            u = 0.0
+        out_reset[c] = cause != hl.CAUSE_NONE
+        out_nis[c] = nis
+        out_conv[c] = H[c, 1] >= I[I_CONV]
+        for j in range(NX):
+            out_x[c, j] = x[c, j]
+            if ekf:
+                out_std[c, j] = math.sqrt(max(S[c, j, j], 0.0))
+            else:
+                t = 0.0
+                for k in range(NX):
+                    t += S[c, j, k] * S[c, j, k]
+                out_std[c, j] = math.sqrt(t)
+        out_tire[c] = _tire_force(x[c], v, u, M[c])
+
+
+@njit(cache=True)
+def _reset_corner(ekf, x, S, aux, C):
+    """The safe state: x = 0, S_x = sqrt(P_ini) (or P = P_ini), no damper history."""
+    for i in range(NX):
+        x[i] = 0.0
+        for j in range(NX):
+            S[i, j] = 0.0
+        S[i, i] = C[C_SINI + i] ** 2 if ekf else C[C_SINI + i]
+    aux[:] = 0.0
