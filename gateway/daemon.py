@@ -86,6 +86,7 @@ class Gateway:
         self.gc = rt.GcPolicy()
         self.bus: can.BusABC | None = None
         self.outages: list[float] = []
+        self.closed_by_time = 0
         self.last_cycle = self.last_wd = self.last_health = 0.0
         self.started = time.monotonic()
 
@@ -157,18 +158,24 @@ class Gateway:
         return self.summary()
 
     def loop(self) -> None:
-        timeout = self.config.estimator.sample_time
-        offset, t_in, latency = None, 0.0, 0.0     # bus clock - monotonic clock
+        # wake at least twice within checks.close_after, so a cycle missing a frame closes
+        timeout = min(self.config.estimator.sample_time, self.config.checks.close_after / 2)
+        offset: float | None = None                   # bus clock - monotonic clock
+        t_in = latency = 0.0
         while not self.stop_event.is_set():
             try:
                 msg = self.bus.recv(timeout)
                 now = time.monotonic()
-                if msg is not None:
-                    t_in, offset = now, msg.timestamp - now
+                if msg is not None:    # offset: the most conservative bus - monotonic
+                    t_in = now
+                    offset = min(msg.timestamp - now, offset + 1e-7) if offset is not None \
+                        else msg.timestamp - now
                     results = self.proc.process([msg], msg.timestamp, latency)
-                else:
+                else:                  # time moves on: cycles closed without a new frame
+                    t_in = now
                     results = ([] if offset is None else
                                self.proc.process([], now + offset, latency))
+                    self.closed_by_time += len(results)
                 for result in results:
                     for frame in result.frames:
                         self.bus.send(frame)
@@ -187,6 +194,7 @@ class Gateway:
 
     def summary(self) -> dict[str, Any]:
         return {"cycles": self.record.count, "latency_us": self.record.summary(),
+                "closed_by_time": self.closed_by_time,
                 "reconnects": len(self.outages),
                 "outage_s": [round(x, 3) for x in self.outages],
                 "gc_collections": self.gc.collections,

@@ -1,0 +1,204 @@
+"""``vdyn demo``: the out-of-the-box run on this machine (``make demo``).
+
+Starts, as separate processes, ``vdyn broker`` (a virtual CAN bus on 127.0.0.1), ``vdyn gateway``
+on that bus (Zenoh on a free loopback port, sd_notify to a socket of the demo so it waits for
+READY=1: filters compiled and warm, bus open), ``vdyn monitor`` when stdout is a terminal, and
+``vdyn rig`` for the scenario. It ends with the rig's R² table and the latency summary of both
+the rig (from VDYN_STATUS) and the gateway (its own record), and stops every child by PID,
+also on Ctrl-C or an error. Without a terminal (CI) it runs the same, without the monitor.
+
+:class:`Lab` is the same orchestration for the live benchmark and the HIL tests.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from gateway.rt import proc_usage, single_thread_env
+from vdyn.errors import HilError
+
+VDYN = [sys.executable, "-m", "vdyn"]
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Lab:
+    """Broker + gateway (+ monitor) + rig as child processes in ``workdir``; a context manager
+    that stops every child by PID on exit."""
+
+    def __init__(self, workdir: Path, prefix: str = "vdyn/demo", zenoh: bool = True,
+                 extra_config: str = "") -> None:
+        self.workdir = Path(workdir)
+        self.children: list[subprocess.Popen[str]] = []
+        self.env = single_thread_env()
+        self.env["PYTHONUNBUFFERED"] = "1"
+        self.zenoh_port = free_port() if zenoh else None
+        self.prefix, self.extra = prefix, extra_config
+        self.config: Path | None = None
+        self.broker: subprocess.Popen[str] | None = None
+        self.gateway: subprocess.Popen[str] | None = None
+
+    def __enter__(self) -> Lab:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop_all()
+
+    def start(self, args: list[str], **kw: Any) -> subprocess.Popen[str]:
+        """``vdyn ARGS`` as a child; stderr goes to ``<workdir>/<command>.err`` (a pipe
+        nobody reads could fill up and block the child)."""
+        kw.setdefault("stdout", subprocess.PIPE)
+        log = None
+        if "stderr" not in kw:
+            log = kw["stderr"] = open(self.workdir / f"{args[0]}.err", "a")  # noqa: SIM115
+        try:
+            proc = subprocess.Popen([*VDYN, *args], text=True, env=kw.pop("env", self.env),
+                                    **kw)
+        finally:
+            if log is not None:
+                log.close()                                # the child holds its own copy
+        self.children.append(proc)
+        return proc
+
+    def errors(self, command: str) -> str:
+        """The last lines a child wrote to stderr."""
+        try:
+            return (self.workdir / f"{command}.err").read_text()[-2000:].strip()
+        except OSError:
+            return ""
+
+    def stop(self, proc: subprocess.Popen[str] | None, timeout: float = 3.0) -> int | None:
+        if proc is None:
+            return None
+        if proc.poll() is None:
+            try:
+                os.kill(proc.pid, signal.SIGTERM)
+                proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                os.kill(proc.pid, signal.SIGKILL)
+                proc.wait(5)
+            except ProcessLookupError:
+                pass
+        return proc.returncode
+
+    def stop_all(self) -> None:
+        for proc in reversed(self.children):
+            self.stop(proc)
+
+    def start_broker(self, port: int = 0) -> str:
+        self.broker = self.start(["broker", "--port", str(port)])
+        url = self.broker.stdout.readline().strip()
+        if not url.startswith("ws://127.0.0.1:"):
+            raise HilError(f"vdyn broker did not start: {self.errors('broker')}")
+        self.url = url
+        return url
+
+    def write_config(self) -> Path:
+        lines = ["[can]", 'interface = "remote"', f'channel = "{self.url}"',
+                 "preserve_timestamps = true", "[zenoh]"]
+        if self.zenoh_port is None:
+            lines.append("enabled = false")
+        else:
+            lines += [f'listen = ["tcp/127.0.0.1:{self.zenoh_port}"]',
+                      f'key_prefix = "{self.prefix}"']
+        self.config = self.workdir / "lab.toml"
+        self.config.write_text("\n".join(lines) + "\n" + self.extra)
+        return self.config
+
+    def start_gateway(self, ready_timeout: float = 300.0) -> subprocess.Popen[str]:
+        """Start the gateway and wait for its READY=1 on a notify socket of ours."""
+        path = str(self.workdir / "notify.sock")
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        sock.bind(path)
+        env = dict(self.env, NOTIFY_SOCKET=path)
+        self.gateway = self.start(["gateway", "--config", str(self.config), "--json"], env=env)
+        self.notes: list[str] = []
+        end = time.monotonic() + ready_timeout
+        try:
+            while time.monotonic() < end:
+                sock.settimeout(0.5)
+                try:
+                    self.notes.append(sock.recv(4096).decode())
+                except TimeoutError:
+                    if self.gateway.poll() is not None:
+                        raise HilError("vdyn gateway exited: "
+                                       + self.errors("gateway")) from None
+                    continue
+                if "READY=1" in self.notes[-1].split("\n"):
+                    return self.gateway
+        finally:
+            sock.close()
+        raise HilError(f"vdyn gateway not ready after {ready_timeout} s")
+
+    def run_rig(self, scenario: str, duration: float, timeout: float = 300.0) -> dict[str, Any]:
+        rig = self.start(["rig", scenario, "--config", str(self.config), "--duration",
+                          str(duration), "--json"])
+        out, _ = rig.communicate(timeout=timeout)
+        if rig.returncode != 0:
+            raise HilError(f"vdyn rig failed: {self.errors('rig')}")
+        return json.loads(out.strip().splitlines()[-1])
+
+    def stop_gateway(self) -> dict[str, Any]:
+        """SIGTERM the gateway; its final JSON summary."""
+        self.stop(self.gateway)
+        out = self.gateway.stdout.read()
+        lines = [ln for ln in out.splitlines() if ln.startswith("{")]
+        return json.loads(lines[-1]) if lines else {}
+
+    def gateway_usage(self) -> dict[str, float]:
+        return proc_usage(self.gateway.pid)
+
+
+def demo(scenario: str, duration: float, monitor: bool) -> tuple[dict[str, Any], dict[str, Any]]:
+    from hil.rig import print_report
+    with tempfile.TemporaryDirectory(prefix="vdyn-demo-") as tmp, Lab(Path(tmp)) as lab:
+        print(f"vdyn demo: broker {lab.start_broker()}", file=sys.stderr, flush=True)
+        lab.write_config()
+        print("vdyn demo: starting the gateway (first start compiles the filters) ...",
+              file=sys.stderr, flush=True)
+        lab.start_gateway()
+        if monitor:
+            lab.start(["monitor", "--config", str(lab.config)], stdout=None, stderr=None)
+        print(f"vdyn demo: rig {scenario} for {duration} s in real time ...", file=sys.stderr,
+              flush=True)
+        res = lab.run_rig(scenario, duration)
+        for proc in lab.children[2:]:
+            lab.stop(proc)                                 # the monitor, before we print
+        summary = lab.stop_gateway()
+    print_report(res)
+    lat = summary.get("latency_us", {})
+    print(f"gateway latency (own record, {summary.get('cycles', 0)} cycles): p50 "
+          f"{lat.get('p50', 0):.0f} us, p99 {lat.get('p99', 0):.0f} us, max "
+          f"{lat.get('max', 0):.0f} us, jitter p99 {lat.get('jitter_p99', 0):.0f} us")
+    return res, summary
+
+
+def run(args: argparse.Namespace) -> int:
+    monitor = sys.stdout.isatty() and not args.no_monitor
+    res, summary = demo(args.scenario, args.duration, monitor)
+    if args.json:
+        print(json.dumps({"rig": res, "gateway": summary}))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="broker + gateway + rig (+ monitor) on this machine")
+    p.add_argument("--scenario", default="iso-b-20", help="scenario (default %(default)s)")
+    p.add_argument("--duration", type=float, default=20.0, help="seconds (default %(default)s)")
+    p.add_argument("--no-monitor", action="store_true", help="no dashboard even on a terminal")
+    p.add_argument("--json", action="store_true", help="also print the results as JSON")
+    p.set_defaults(func=run)

@@ -1,0 +1,208 @@
+"""``vdyn rig SCENARIO --config FILE``: the simulated vehicle on a live bus, in real time.
+
+The scenario is simulated first (``hil.simulate``), then replayed on the bus of ``[can]``
+(``remote`` over ``vdyn broker``, ``socketcan``/``vcan0``, ...): the frames of cycle k go out at
+the absolute deadline ``t0 + k * 4 ms`` (``time.sleep`` to a monotonic deadline, never a relative
+sleep, so there is no drift), stamped with the wall clock ``base + t`` (their simulated offsets
+kept, so the gateway sees the same stream as ``vdyn replay`` of the same scenario). A thread
+receives the VDYN frames; each is mapped to its cycle by its timestamp (the cycle's BODY_IMU).
+
+At the end: R² (paper eq. 15) per corner and signal against the truth, the share of cycles
+answered by four VDYN frames, the gateway latency percentiles read from ``VDYN_STATUS``
+(``ProcTime``), and the missed cycles (sent more than one period late). ``--json`` prints one
+object: ``cycles_sent``, ``estimates_received``, ``r2`` (means over corners), ``r2_corners``,
+``gateway_latency_us`` {p50, p99, max}, ``missed_cycles``, ``answered_share``,
+``invalid_after_convergence``, ``send_late_us`` {p99, max}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import sys
+import threading
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import can
+import numpy as np
+
+from estimator.params import CORNERS
+from gateway.codec import Codec
+from hil.metrics import r2
+from vdyn.config import load_config
+from vdyn.errors import HilError
+
+SIGNALS = ("body_vel", "wheel_vel", "tire_force")
+DBC_SIGNALS = {"body_vel": "BodyVel", "wheel_vel": "WheelVel", "tire_force": "TireForce"}
+INVALID = 2
+
+
+@dataclass
+class Estimates:
+    """Decoded VDYN frames per cycle: ``values[signal]`` (N, 4) NaN where none came,
+    ``status`` (N, 4) (-1 none), ``latency_us`` from VDYN_STATUS (one per status frame)."""
+
+    values: dict[str, np.ndarray]
+    status: np.ndarray
+    latency_us: list[float]
+    received: int
+
+    @property
+    def answered(self) -> np.ndarray:
+        return np.all(self.status >= 0, axis=1)
+
+
+def collect(frames: Iterable[can.Message], base: float, n: int, dt: float,
+            codec: Codec | None = None) -> Estimates:
+    """Map VDYN frames (timestamp = their cycle's BODY_IMU time on the clock ``base + t``) to
+    cycles 0..n-1 and decode them. Used for the live rig and for a replay's output alike."""
+    codec = codec or Codec()
+    ids = {codec.layout(f"VDYN_{c}").frame_id: k for k, c in enumerate(CORNERS)}
+    status_id = codec.layout("VDYN_STATUS").frame_id
+    values = {s: np.full((n, 4), np.nan) for s in SIGNALS}
+    status = np.full((n, 4), -1, dtype=int)
+    latency: list[float] = []
+    received = 0
+    for msg in frames:
+        corner = ids.get(msg.arbitration_id)
+        k = int(round((msg.timestamp - base) / dt))
+        if not 0 <= k < n or (corner is None and msg.arbitration_id != status_id):
+            continue
+        if corner is None:
+            latency.append(float(codec.decode(msg)["ProcTime"]))
+            continue
+        doc = codec.decode(msg)
+        received += 1
+        for s in SIGNALS:
+            values[s][k, corner] = doc[DBC_SIGNALS[s]]
+        status[k, corner] = int(doc["Status"])
+    return Estimates(values, status, latency, received)
+
+
+def score(truth: Any, t: np.ndarray, est: Estimates, skip: float) -> dict[str, list[float]]:
+    """R² per signal and corner over the cycles after ``skip`` s that all four corners answered
+    (the first seconds are the filters' convergence)."""
+    rows = est.answered & (t >= skip)
+    if rows.sum() < 10:
+        raise HilError(f"only {int(rows.sum())} cycles with estimates after {skip} s: "
+                       "is the gateway running on this bus?")
+    return {s: [r2(truth[s][rows, c], est.values[s][rows, c]) for c in range(4)]
+            for s in SIGNALS}
+
+
+def percentiles(values: Sequence[float]) -> dict[str, float]:
+    if not values:
+        return {"p50": 0.0, "p99": 0.0, "max": 0.0}
+    a = np.asarray(values, dtype=float)
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
+            "max": float(a.max())}
+
+
+class Receiver(threading.Thread):
+    """Collects every frame from the bus until stopped (VDYN frames; others are kept too)."""
+
+    def __init__(self, bus: can.BusABC) -> None:
+        super().__init__(name="rig-receiver", daemon=True)
+        self.bus, self.frames, self.stop = bus, [], threading.Event()
+
+    def run(self) -> None:
+        while not self.stop.is_set():
+            msg = self.bus.recv(0.05)
+            if msg is not None and msg.arbitration_id >= 0x200:
+                self.frames.append(msg)
+
+
+def play(bus: can.BusABC, cycles: Sequence[Sequence[can.Message]], dt: float,
+         lead: float = 0.1) -> tuple[float, np.ndarray]:
+    """Send each cycle at its absolute deadline; returns the wall-clock base of the stamps and
+    the lateness (s) of every cycle's first send."""
+    late = np.zeros(len(cycles))
+    t0 = time.monotonic() + lead
+    base = time.time() + lead
+    for k, frames in enumerate(cycles):
+        deadline = t0 + k * dt
+        delay = deadline - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        late[k] = time.monotonic() - deadline
+        for f in frames:
+            bus.send(can.Message(timestamp=base + float(f.timestamp),
+                                 arbitration_id=f.arbitration_id, is_extended_id=False,
+                                 dlc=f.dlc, data=f.data))
+    return base, late
+
+
+def run_rig(scenario: str, config_path: str | None, duration: float, seed: int | None,
+            skip: float) -> dict[str, Any]:
+    config = load_config(config_path)
+    from hil.simulate import simulate
+    sim = simulate(scenario, duration, config, seed)
+    dt = config.estimator.sample_time
+    bus = can.Bus(**dict(config.can))
+    receiver = Receiver(bus)
+    receiver.start()
+    gc.collect()
+    gc.freeze()
+    sys.setswitchinterval(0.0005)
+    try:
+        base, late = play(bus, sim.cycle_frames, dt)
+        time.sleep(0.3)                          # the last cycles' answers
+    finally:
+        receiver.stop.set()
+        receiver.join(2.0)
+        bus.shutdown()
+        gc.unfreeze()
+    est = collect(receiver.frames, base, len(sim.t), dt)
+    r2s = score(sim.truth, sim.t, est, skip)
+    after = sim.t >= skip
+    return {"scenario": scenario, "duration_s": float(sim.t[-1] + dt),
+            "cycles_sent": len(sim.cycle_frames), "estimates_received": est.received,
+            "cycles_answered": int(est.answered.sum()),
+            "answered_share": float(est.answered.mean()),
+            "r2": {s: float(np.mean(v)) for s, v in r2s.items()},
+            "r2_corners": {s: dict(zip(CORNERS, v, strict=True)) for s, v in r2s.items()},
+            "gateway_latency_us": percentiles(est.latency_us),
+            "missed_cycles": int(np.sum(late > dt)),
+            "send_late_us": {"p99": float(np.percentile(late, 99) * 1e6),
+                             "max": float(late.max() * 1e6)},
+            "invalid_after_convergence": int(np.sum(est.status[after] == INVALID))}
+
+
+def print_report(res: dict[str, Any], out: Any = sys.stdout) -> None:
+    print(f"vdyn rig: {res['scenario']}, {res['cycles_sent']} cycles of 4 ms sent, "
+          f"{res['cycles_answered']} answered ({100 * res['answered_share']:.2f} %), "
+          f"{res['missed_cycles']} missed", file=out)
+    print(f"{'R²':<12}" + "".join(f"{c:>8}" for c in CORNERS) + f"{'mean':>8}", file=out)
+    for s in SIGNALS:
+        row = res["r2_corners"][s]
+        print(f"{s:<12}" + "".join(f"{row[c]:8.3f}" for c in CORNERS)
+              + f"{res['r2'][s]:8.3f}", file=out)
+    lat = res["gateway_latency_us"]
+    print(f"gateway latency (VDYN_STATUS): p50 {lat['p50']:.0f} us, p99 {lat['p99']:.0f} us, "
+          f"max {lat['max']:.0f} us; INVALID after convergence: "
+          f"{res['invalid_after_convergence']}", file=out)
+
+
+def run(args: argparse.Namespace) -> int:
+    res = run_rig(args.scenario, args.config, args.duration, args.seed, args.skip)
+    if args.json:
+        print(json.dumps(res), flush=True)
+    else:
+        print_report(res)
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("rig", help="the simulated vehicle on a live bus, in real time")
+    p.add_argument("scenario", help="scenario name (vdyn simulate --list)")
+    p.add_argument("--config", metavar="FILE", help="TOML config ([can] is the bus)")
+    p.add_argument("--duration", type=float, default=20.0, help="seconds (default %(default)s)")
+    p.add_argument("--seed", type=int, default=None, help="simulation seed")
+    p.add_argument("--skip", type=float, default=1.0,
+                   help="seconds of filter convergence left out of R² (default %(default)s)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=run)
