@@ -6,7 +6,14 @@ from pathlib import Path
 
 import pytest
 
+from estimator.fmu.benchmark import limit_blas_threads
 from estimator.fmu.build import build_fmu
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _one_blas_thread() -> None:
+    """5x5 solves in a multi-threaded OpenBLAS on a shared 2-core machine are ~10x slower."""
+    limit_blas_threads()
 
 
 @pytest.fixture(scope="session")

@@ -1,0 +1,105 @@
+"""The FMU-backed SR-UKF and bank give the native model's estimates (issue 6: <= 1e-9 over
+>= 1000 steps of a simulated road)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from estimator import quarter_car as qc
+from estimator.bank import EstimatorBank
+from estimator.fmu import load_models, open_models
+from estimator.model import NativeModel
+from estimator.params import EstimatorConfig, VehicleParams
+from estimator.srukf import SRUKF
+from vdyn.config import config_from_dict
+
+N_STEPS = 1500
+T_S = 0.004
+TOL = 1e-9
+
+
+def simulated_road(p: VehicleParams, n: int, seed: int, speed: float = 15.0):
+    """Truth and noisy measurements of one corner driving a random road: the quarter car of
+    estimator/quarter_car.py integrated by RK4 with 8 sub-steps, the road velocity xd_o a
+    low-passed random signal (eq. 12)."""
+    rng = np.random.default_rng(seed)
+    x = np.zeros(5)
+    xd_o = 0.0
+    truth, ys, obstacle = [], [], []
+    sigma = np.array([0.3, 0.2, 0.001])
+    for _ in range(n):
+        xd_o = 0.9 * xd_o + 0.1 * rng.normal(0.0, 0.5)
+        x = qc.rk4_step(x, speed, xd_o, p, T_S, substeps=8)
+        y = qc.measurements(x, speed, xd_o, p) + rng.normal(0.0, sigma)
+        truth.append(x)
+        ys.append(y)
+        obstacle.append(xd_o)
+    return np.array(truth), np.array(ys), np.array(obstacle)
+
+
+@pytest.mark.parametrize("xo", [False, True], ids=["srukf", "srukf_xo"])
+def test_fmu_srukf_equals_native_over_a_road(fmu2: Path, xo: bool) -> None:
+    p = VehicleParams()
+    cfg = EstimatorConfig(kind="srukf_xo" if xo else "srukf")
+    truth, ys, obstacle = simulated_road(p, N_STEPS, seed=7)
+    (fmu_model,) = open_models(fmu2, [p])
+    try:
+        native, fmu = SRUKF(NativeModel(p), cfg), SRUKF(fmu_model, cfg)
+        valid = np.ones(3, dtype=bool)
+        dx = ds = 0.0
+        est = []
+        for k in range(N_STEPS):
+            u = obstacle[k] if xo else 0.0
+            native.step(ys[k], valid, 15.0, u)
+            fmu.step(ys[k], valid, 15.0, u)
+            dx = max(dx, float(np.max(np.abs(native.x - fmu.x))))
+            ds = max(ds, float(np.max(np.abs(native.S_x - fmu.S_x))))
+            assert native.ok and fmu.ok
+            est.append(fmu.x.copy())
+        assert dx <= TOL and ds <= TOL
+        # and the filter works: the body and wheel velocities track the truth
+        est = np.array(est)[200:]
+        for i in (qc.XD_B, qc.XD_W):
+            r = np.corrcoef(est[:, i], truth[200:, i])[0, 1]
+            assert r > 0.8, (i, r)
+    finally:
+        fmu_model.close()
+
+
+def test_bank_with_fmu_models_equals_native_bank(fmu2: Path, tmp_path: Path) -> None:
+    """The configuration path: [estimator] model = "fmu", fmu = PATH (relative to the file)."""
+    (tmp_path / "models").mkdir()
+    (tmp_path / "models" / "qc.fmu").write_bytes(fmu2.read_bytes())
+    doc = {"estimator": {"kind": "srukf_xo", "model": "fmu", "fmu": "models/qc.fmu"},
+           "vehicle": {"FR": {"body_mass": 210.0}, "RL": {"spring_stiffness": 24000.0}}}
+    conf = tmp_path / "vdyn.toml"
+    conf.write_text("")  # the source file the relative path refers to
+    config = config_from_dict(doc, str(conf))
+    models = load_models(config)
+    assert models is not None and len(models) == 4
+    native_cfg = config_from_dict({**doc, "estimator": {"kind": "srukf_xo"}})
+    assert load_models(native_cfg) is None
+    fmu_bank = EstimatorBank(config.estimator, config.corners, backend="numpy", models=models)
+    native_bank = EstimatorBank(native_cfg.estimator, native_cfg.corners, backend="numpy")
+    runs = [simulated_road(p, 1000, seed=11 + c) for c, p in enumerate(config.corners)]
+    ys = np.stack([r[1] for r in runs], axis=1)
+    obstacle = np.stack([r[2] for r in runs], axis=1)
+    valid = np.ones((4, 3), dtype=bool)
+    valid_drop = valid.copy()
+    valid_drop[2, 1] = False  # a missing sensor now and then
+    worst = 0.0
+    try:
+        for k in range(1000):
+            v = valid_drop if k % 97 == 0 else valid
+            a = fmu_bank.step(ys[k], v, 15.0, obstacle[k])
+            b = native_bank.step(ys[k], v, 15.0, obstacle[k])
+            for name in ("x", "std", "tire_force", "nis"):
+                worst = max(worst, float(np.max(np.abs(getattr(a, name) - getattr(b, name)))))
+            np.testing.assert_array_equal(a.reset, b.reset)
+        assert worst <= TOL
+    finally:
+        for m in models:
+            m.close()
