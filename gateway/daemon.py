@@ -187,7 +187,8 @@ class Gateway:
                 offset = None
                 continue
             if results:
-                self.last_cycle = now
+                if not results[-1].synthetic:  # healthy = cycles paced by real input frames
+                    self.last_cycle = now
                 self.gc.idle(time.monotonic())
             self.watchdog(now)
             self.publish_health(now)
