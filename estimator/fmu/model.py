@@ -21,7 +21,10 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from fmpy.fmi2 import FMU2Model
+from fmpy import calloc, free
+from fmpy.fmi2 import (
+    FMU2Model, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 
 from estimator.fmu import contract as C
 from estimator.fmu.loader import FmuSpec
@@ -32,6 +35,34 @@ from vdyn.errors import FmuError
 _P = ctypes.c_void_p
 _N = ctypes.c_size_t
 _STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
+
+
+class FmuLog:
+    """The FMU's log messages (kept, not printed); the last ones go into error messages."""
+
+    def __init__(self, size: int = 20) -> None:
+        self.size = size
+        self.messages: list[str] = []
+
+    def __call__(self, env: Any, instance: bytes, status: int, category: bytes,
+                 message: bytes) -> None:
+        label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
+        text = message.decode("utf-8", "replace") if message else ""
+        self.messages = [*self.messages[-self.size + 1:], f"[{label}] {text}"]
+
+    def tail(self) -> str:
+        return f"; the FMU says: {' '.join(self.messages[-3:])}" if self.messages else ""
+
+    def callbacks2(self) -> fmi2CallbackFunctions:
+        """FMI 2 callbacks with this logger (formatted by FMPy's native varargs proxy)."""
+        from fmpy.logging import addLoggerProxy
+
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(self)
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        addLoggerProxy(ctypes.byref(cb))
+        return cb
 
 
 def _raw(dll: ctypes.CDLL, name: str, argtypes: list[Any]) -> Callable[..., int]:
@@ -72,6 +103,7 @@ class FmuModel:
         self._vr_tire = (ctypes.c_uint * 1)(spec.vr_outputs[3])
         self._u = (ctypes.c_double * 2)()
         self._last_u: tuple[float, float] | None = None
+        self.log = FmuLog()
         self._fmu = self._instantiate()
 
     # -- set-up (through FMPy) ---------------------------------------------------------------
@@ -82,7 +114,7 @@ class FmuModel:
             if s.fmi_version == 2:
                 fmu = FMU2Model(guid=s.guid, unzipDirectory=str(s.unzipdir),
                                 modelIdentifier=s.model_identifier, instanceName=self.name)
-                fmu.instantiate()
+                fmu.instantiate(callbacks=self.log.callbacks2())
                 fmu.setupExperiment(startTime=0.0)
                 self._set_parameters(fmu.setReal, fmu.setInteger)
                 fmu.enterInitializationMode()
@@ -98,7 +130,8 @@ class FmuModel:
         except FmuError:
             raise
         except Exception as err:  # fmpy raises plain Exception / FMICallException
-            raise FmuError(f"{s.path}: cannot instantiate the FMU ({self.name}): {err}") from err
+            raise FmuError(f"{s.path}: cannot instantiate the FMU ({self.name}): {err}"
+                           f"{self.log.tail()}") from err
         return fmu
 
     def _set_parameters(self, set_real: Callable[..., Any], set_int: Callable[..., Any]) -> None:
@@ -132,7 +165,8 @@ class FmuModel:
         if status > 1:
             self._last_u = None
             label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
-            raise FmuError(f"{self.spec.path}: {what} failed in instance {self.name} ({label})")
+            raise FmuError(f"{self.spec.path}: {what} failed in instance {self.name} ({label})"
+                           f"{self.log.tail()}")
 
     def _rows(self, x: Array, v: float, xd_o: float, vr: Any, width: int) -> Array:
         """SetContinuousStates for every row of ``x`` (..., 5), then GetDerivatives
