@@ -138,6 +138,55 @@ def _compile_decoder(layout: MessageLayout):
     return scope["_decode"]
 
 
+def _compile_packer(layout: MessageLayout):
+    """A function ``(values..., counter) -> int payload`` (generated code): each value clipped
+    into its DBC range (not finite -> 0 clipped), scaled, rounded, masked and shifted."""
+    args = [f"v{k}" for k in range(len(layout.signals))]
+    lines = [f"def _pack({', '.join(args + ['counter'])}):",
+             f"    p = (counter % {COUNTER_MODULO}) << 8"]
+    for k, s in enumerate(layout.signals):
+        lo, hi = max(s.minimum, s.raw_min * s.scale + s.offset), min(
+            s.maximum, s.raw_max * s.scale + s.offset)
+        nan = min(max(0.0, lo), hi)
+        lines += [f"    x = v{k}",
+                  "    if x != x:",
+                  f"        x = {nan!r}",
+                  f"    elif x < {lo!r}:",
+                  f"        x = {lo!r}",
+                  f"    elif x > {hi!r}:",
+                  f"        x = {hi!r}",
+                  f"    p |= (round((x - {s.offset!r}) / {s.scale!r}) & {(1 << s.length) - 1})"
+                  f" << {s.start}"]
+    lines.append("    return p")
+    scope: dict = {}
+    exec(compile("\n".join(lines) + "\n", f"<pack {layout.name}>", "exec"), scope)  # noqa: S102
+    return scope["_pack"]
+
+
+def fast_message(timestamp: float, frame_id: int, data: bytearray,
+                 extended: bool = False) -> can.Message:
+    """A received-style classic data frame, equal to ``can.Message(timestamp=..., data=...)``
+    but built without the constructor's argument handling (3x faster: the hot path sends five
+    frames per cycle)."""
+    m = _new_message(can.Message)
+    m.timestamp = timestamp
+    m.arbitration_id = frame_id
+    m.is_extended_id = extended
+    m.is_remote_frame = False
+    m.is_error_frame = False
+    m.channel = None
+    m.dlc = len(data)
+    m.data = data
+    m.is_fd = False
+    m.is_rx = True
+    m.bitrate_switch = False
+    m.error_state_indicator = False
+    return m
+
+
+_new_message = object.__new__
+
+
 class Codec:
     """Encode and decode the frames of the DBC, with E2E Profile 1 protection.
 
@@ -152,6 +201,23 @@ class Codec:
         self.by_name: dict[str, MessageLayout] = {m.name: m for m in self.layouts}
         self.by_id: dict[int, MessageLayout] = {m.frame_id: m for m in self.layouts}
         self._decoders = {m.frame_id: _compile_decoder(m) for m in self.layouts}
+        self._packers = {m.frame_id: _compile_packer(m) for m in self.layouts}
+
+    def decoder(self, frame_id: int):
+        """The compiled decoder of a message: payload as a little-endian int -> values."""
+        return self._decoders[frame_id]
+
+    def packer(self, frame_id: int):
+        """The compiled packer of a message: ``(values..., counter) -> payload int``; values
+        clipped into the DBC range, a non-finite value encodes as 0 (clipped)."""
+        return self._packers[frame_id]
+
+    def protect(self, frame_id: int, payload: int, length: int) -> bytearray:
+        """Payload int to bytes, E2E Profile 1 CRC filled in."""
+        data = bytearray(payload.to_bytes(length, "little"))
+        e2e_p01_protect(data, frame_id, data_id_mode=E2E_P01_DATAID_BOTH,
+                        increment_counter=False)
+        return data
 
     def layout(self, name: str) -> MessageLayout:
         try:
@@ -241,4 +307,4 @@ def bus_load(layouts: Iterable[MessageLayout] | None = None,
 
 
 __all__ = ["Codec", "MessageLayout", "SignalLayout", "EncodeError", "load_layouts",
-           "bus_load", "frame_bits_worst_case", "DEFAULT_DBC", "COUNTER_MODULO"]
+           "bus_load", "frame_bits_worst_case", "fast_message", "DEFAULT_DBC", "COUNTER_MODULO"]

@@ -1,0 +1,202 @@
+"""Input checks of one sensor message, like a production CAN parser.
+
+Per frame, in this order (the first failure decides the :class:`FrameStatus`):
+
+1. format: a data frame, classic CAN, the identifier's 11/29-bit flag as in the DBC;
+2. DLC: exactly the DBC length;
+3. CRC: AUTOSAR E2E Profile 1 (data ID = identifier, mode BOTH);
+4. alive counter (E2E Profile 1 state machine): 15 is invalid; the same counter again is
+   ``REPEATED`` (a replayed frame is not fresh data); a step of 1..``max_delta_counter`` is
+   ``OK``/``OK_SOME_LOST``; a larger step is ``WRONG_SEQUENCE`` and the next frame must
+   continue from it; the first frame (at start or after a timeout) is ``INITIAL``: its counter
+   is latched, its data not used;
+5. hysteresis (opendbc ``MessageState``/``MAX_BAD_COUNTER``): each bad frame adds one, each
+   good one removes one; while the count is ``max_bad_frames`` or more the message is unhealthy
+   and even good frames are ``UNHEALTHY``, so a flapping sender does not flap the estimate;
+6. per signal (:class:`SignalStatus`): plausibility range (the DBC minimum/maximum) and stuck-at
+   (``stuck_frames`` identical raw values of a sensor that should move: the accelerometers and
+   the damper potentiometer; rates, speed and obstacle velocity may legitimately hold).
+
+Timeout: a message is lost once ``timeout_factor`` cycle times passed without a usable frame
+(:meth:`MessageChecker.timed_out`). Every rejection is counted by cause in ``counts``.
+Statuses are enums, never ``bool | None``. A bad frame is a counted status, not an exception.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from enum import IntEnum
+
+import can
+from e2e.p01 import E2E_P01_DATAID_BOTH, e2e_p01_check
+
+from gateway.codec import COUNTER_MODULO, Codec, MessageLayout
+from vdyn.config import ChecksConfig
+
+#: signals of sensors that always move (noise at least): candidates for stuck-at detection
+MOVING_SIGNALS = frozenset({"Accel", "DamperDefl", "AccelZ"})
+
+
+class FrameStatus(IntEnum):
+    """Outcome of the checks of one frame; ``OK`` and ``OK_SOME_LOST`` frames are used."""
+
+    OK = 0
+    OK_SOME_LOST = 1   # counter stepped by 2..max_delta_counter: frames were lost, data fresh
+    INITIAL = 2        # first frame after start/timeout: counter latched, data not used
+    REPEATED = 3       # counter unchanged: not fresh
+    WRONG_SEQUENCE = 4  # counter jumped too far (or 15)
+    WRONG_CRC = 5
+    WRONG_DLC = 6
+    WRONG_FORMAT = 7   # remote/error/FD frame or wrong identifier type
+    UNHEALTHY = 8      # frame fine, message over the bad-frame hysteresis
+
+
+class SignalStatus(IntEnum):
+    """Outcome of the per-signal checks of a used frame."""
+
+    OK = 0
+    OUT_OF_RANGE = 1
+    STUCK = 2
+
+
+#: cause names for the rejection counters (``stats["rejected"]``); the enums are IntEnums, so
+#: frame and signal causes live in two tables
+FRAME_CAUSE = {
+    FrameStatus.INITIAL: "initial",
+    FrameStatus.REPEATED: "repeated",
+    FrameStatus.WRONG_SEQUENCE: "sequence",
+    FrameStatus.WRONG_CRC: "crc",
+    FrameStatus.WRONG_DLC: "dlc",
+    FrameStatus.WRONG_FORMAT: "format",
+    FrameStatus.UNHEALTHY: "hysteresis",
+}
+SIGNAL_CAUSE = {SignalStatus.OUT_OF_RANGE: "range", SignalStatus.STUCK: "stuck"}
+_USED = (FrameStatus.OK, FrameStatus.OK_SOME_LOST)
+_BAD = (FrameStatus.REPEATED, FrameStatus.WRONG_SEQUENCE, FrameStatus.WRONG_CRC,
+        FrameStatus.WRONG_DLC, FrameStatus.WRONG_FORMAT)
+
+
+class MessageChecker:
+    """The check state of one input message (one CAN identifier).
+
+    Parameters
+    ----------
+    layout : the message's DBC layout
+    codec : decodes the payload
+    config : thresholds (``[checks]``)
+    counts : shared Counter the rejections are booked into (cause -> n)
+    """
+
+    __slots__ = ("layout", "frame_id", "length", "extended", "timeout", "max_delta",
+                 "max_bad", "stuck_frames", "counts", "last_counter", "bad", "last_seen",
+                 "last_used", "values", "signal_ok", "_decode", "_ranges", "_moving",
+                 "_last_raw", "_same")
+
+    def __init__(self, layout: MessageLayout, codec: Codec, config: ChecksConfig,
+                 counts: Counter) -> None:
+        self.layout = layout
+        self.frame_id = layout.frame_id
+        self.length = layout.length
+        self.extended = layout.is_extended
+        self.timeout = config.timeout_factor * layout.cycle_time
+        self.max_delta = config.max_delta_counter
+        self.max_bad = config.max_bad_frames
+        self.stuck_frames = config.stuck_frames
+        self.counts = counts
+        self._decode = codec.decoder(layout.frame_id)
+        self._ranges = tuple((s.minimum, s.maximum) for s in layout.signals)
+        self._moving = tuple(s.name in MOVING_SIGNALS and config.stuck_frames > 0
+                             for s in layout.signals)
+        n = len(layout.signals)
+        self.last_counter: int | None = None
+        self.bad = 0
+        self.last_seen = float("-inf")
+        self.last_used = float("-inf")
+        self.values: tuple[float, ...] = (0.0,) * n
+        self.signal_ok: tuple[bool, ...] = (False,) * n
+        self._last_raw: list[float | None] = [None] * n
+        self._same = [0] * n
+
+    def timed_out(self, t: float) -> bool:
+        """No usable frame for longer than the timeout (timeout_factor x cycle time)."""
+        return t - self.last_used > self.timeout
+
+    def silent(self, t: float) -> bool:
+        """No frame at all (used or not) for longer than the timeout."""
+        return t - self.last_seen > self.timeout
+
+    @property
+    def healthy(self) -> bool:
+        return self.bad < self.max_bad
+
+    def _frame_status(self, msg: can.Message, t: float) -> FrameStatus:
+        if (msg.is_remote_frame or msg.is_error_frame or msg.is_fd
+                or msg.is_extended_id != self.extended):
+            return FrameStatus.WRONG_FORMAT
+        data = msg.data
+        if len(data) != self.length or msg.dlc != self.length:
+            return FrameStatus.WRONG_DLC
+        if not e2e_p01_check(data if isinstance(data, bytearray) else bytearray(data),
+                             self.frame_id, data_id_mode=E2E_P01_DATAID_BOTH):
+            return FrameStatus.WRONG_CRC
+        counter = data[1] & 0x0F
+        if counter >= COUNTER_MODULO:
+            return FrameStatus.WRONG_SEQUENCE
+        if t - self.last_seen > self.timeout:
+            self.last_counter = None  # lost: start over
+        last, self.last_counter = self.last_counter, counter
+        if last is None:
+            return FrameStatus.INITIAL
+        delta = (counter - last) % COUNTER_MODULO
+        if delta == 0:
+            return FrameStatus.REPEATED
+        if delta > self.max_delta:
+            return FrameStatus.WRONG_SEQUENCE
+        return FrameStatus.OK if delta == 1 else FrameStatus.OK_SOME_LOST
+
+    def check(self, msg: can.Message, t: float) -> FrameStatus:
+        """Check one frame received at ``t``; on a used frame, ``values``/``signal_ok`` hold its
+        decoded signals and their per-signal status. Rejections are counted by cause."""
+        status = self._frame_status(msg, t)
+        if status is not FrameStatus.WRONG_FORMAT and status is not FrameStatus.WRONG_DLC:
+            self.last_seen = t
+        if status in _BAD:
+            self.bad = min(self.bad + 1, 2 * self.max_bad)
+        elif status in _USED:
+            self.bad = max(self.bad - 1, 0)
+            if self.bad >= self.max_bad:
+                status = FrameStatus.UNHEALTHY
+        if status not in _USED:
+            self.counts[FRAME_CAUSE[status]] += 1
+            return status
+        self.last_used = t
+        self.values = values = self._decode(int.from_bytes(msg.data, "little"))
+        self.signal_ok = tuple(self._signal(k, v) for k, v in enumerate(values))
+        return status
+
+    def _signal(self, k: int, value: float) -> bool:
+        lo, hi = self._ranges[k]
+        if self._moving[k]:
+            if value == self._last_raw[k]:
+                self._same[k] += 1
+            else:
+                self._same[k] = 0
+                self._last_raw[k] = value
+        if not lo <= value <= hi:
+            self.counts["range"] += 1
+            return False
+        if self._moving[k] and self._same[k] >= self.stuck_frames - 1:
+            self.counts["stuck"] += 1
+            return False
+        return True
+
+    def signal_status(self, k: int) -> SignalStatus:
+        """Status of signal ``k`` of the last used frame."""
+        if self.signal_ok[k]:
+            return SignalStatus.OK
+        lo, hi = self._ranges[k]
+        return SignalStatus.OUT_OF_RANGE if not lo <= self.values[k] <= hi else SignalStatus.STUCK
+
+
+__all__ = ["FrameStatus", "SignalStatus", "MessageChecker", "FRAME_CAUSE", "SIGNAL_CAUSE",
+           "MOVING_SIGNALS"]

@@ -1,0 +1,264 @@
+"""The cycle assembler: timestamped frames in, 4 ms cycles out (deterministic, no clock).
+
+How a cycle is formed (README "Bus"; times are frame timestamps, P = ``sample_time``)::
+
+    BODY_IMU k ----- wheels/obstacle of period k ----- (complete | +close_after | IMU k+1)
+    t_k                                                   -> cycle k is closed and processed
+
+1. **The body IMU sets the period** (paper section 4). A BODY_IMU frame with a valid CRC opens
+   cycle k at its timestamp t_k, which every output frame of the cycle carries. An IMU frame
+   less than P/2 after the last cycle is a rate violation (cause ``rate``), not a new cycle.
+2. **Binding.** A wheel (or obstacle) frame that passes its checks binds to the open cycle.
+   Frames that come while no cycle is open wait (one per message, the newest) and bind to the
+   next cycle if they are at most ``bind_early`` older than its IMU; a second frame of the same
+   message in one cycle replaces the first (the newest data wins: a 10x flood cannot queue up).
+3. **Closing.** A cycle closes as soon as it holds every expected message (the IMU and the
+   wheels and obstacle that are not timed out), else at t_k + ``close_after``, else when the
+   next IMU arrives, whichever comes first. A frame that arrives after its cycle closed is
+   **late**: it waits as above and, being older than the next IMU by more than ``bind_early``,
+   is dropped (cause ``late``); its counter was still checked, so the sequence stays intact.
+4. **Missing IMU.** When no IMU frame has come ``imu_grace`` after the expected instant
+   t_{k-1} + P, cycle k is opened without it at t_{k-1} + P (the grid goes on; ``synthetic``),
+   and the wheel frames bind to it as above. So every period yields a cycle (and all four VDYN
+   frames) while any frame or the caller's ``now`` moves time on, up to ``max_gap`` of complete
+   silence; after that the filters are reset and the grid restarts at the next frame.
+
+Speed (20 ms) does not bind: the newest used value and its time are kept (:attr:`speed`).
+Time only moves forward: a frame stamped before the latest time seen is handled at that time.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+
+import can
+
+from estimator.params import CORNERS
+from gateway.checks import FrameStatus, MessageChecker
+from gateway.codec import Codec
+from vdyn.config import ChecksConfig
+
+#: input indices; also the bit numbers of VDYN_STATUS.Missing / .Rejected
+WHEEL = tuple(range(4))
+IMU = 4
+SPEED = 5
+OBSTACLE = 6
+INPUT_NAMES = (*(f"WHEEL_{c}" for c in CORNERS), "BODY_IMU", "VEHICLE_SPEED", "OBSTACLE")
+_USED = (FrameStatus.OK, FrameStatus.OK_SOME_LOST)
+_NO_CRC = (FrameStatus.WRONG_FORMAT, FrameStatus.WRONG_DLC, FrameStatus.WRONG_CRC)
+
+
+@dataclass(slots=True)
+class Cycle:
+    """One 4 ms cycle: ``data[i]`` = (values, signal_ok) of input i bound to it, or None."""
+
+    t: float
+    synthetic: bool
+    data: list = field(default_factory=lambda: [None] * 7)
+    rejected: int = 0  # bit i: a frame of input i was rejected while this cycle was open
+    received: int = 0  # bit i: a frame of input i arrived (used or not)
+
+
+class Assembler:
+    """Checks every input frame and groups the used ones into cycles (see module docstring).
+
+    ``feed(msg)`` and ``advance(t)`` return the cycles closed by that event, in time order.
+    """
+
+    def __init__(self, codec: Codec, checks: ChecksConfig, sample_time: float,
+                 use_obstacle: bool) -> None:
+        self.period = sample_time
+        self.cfg = checks
+        if checks.close_after + checks.bind_early > sample_time:
+            from vdyn.errors import ConfigError
+            raise ConfigError(f'keys "checks.close_after" + "checks.bind_early" must not exceed '
+                              f"the sample time {sample_time}", "checks.close_after")
+        self.counts: Counter = Counter()
+        self.checkers: dict[int, tuple[int, MessageChecker]] = {}
+        for i, name in enumerate(INPUT_NAMES):
+            layout = codec.layout(name)
+            self.checkers[layout.frame_id] = (i, MessageChecker(layout, codec, checks,
+                                                                self.counts))
+        self.by_index = [self.checkers[codec.layout(n).frame_id][1] for n in INPUT_NAMES]
+        self.own_ids = {m.frame_id for m in codec.layouts} - set(self.checkers)
+        self.use_obstacle = use_obstacle
+        self.clock = -math.inf
+        self.last_frame = -math.inf
+        self.open: Cycle | None = None
+        self.last_t: float | None = None  # timestamp of the last cycle opened
+        self.pending: list = [None] * 7  # (t, values, ok) waiting for the next cycle
+        self.pending_rejected = 0
+        self.pending_seen = [-math.inf] * 7  # arrival of the newest pending frame, per input
+        self.speed = (math.nan, -math.inf)  # (m/s, time) of the newest used speed
+        self.gap_reset = False  # set when a silence longer than max_gap passed
+        self.stats = Counter()
+
+    # --- time -------------------------------------------------------------------------------
+
+    def advance(self, t: float) -> list[Cycle]:
+        """Move time to ``t``: close a cycle past ``close_after``, open cycles without IMU; after
+        ``max_gap`` of silence, stop and flag ``gap_reset`` (live and replay agree: cycles are
+        filled up to the end of the gap whatever the caller's call pattern)."""
+        out: list[Cycle] = []
+        if t <= self.clock:
+            return out
+        self.clock = t
+        silent_until = self.last_frame + self.cfg.max_gap
+        self._fill(min(t, silent_until), out)
+        if t > silent_until and self.last_t is not None:
+            if self.open is not None:
+                out.append(self._close())
+            self.last_t = None
+            self.gap_reset = True
+        return out
+
+    def _fill(self, t: float, out: list[Cycle]) -> None:
+        while True:
+            cyc = self.open
+            if cyc is not None:
+                if t < cyc.t + self.cfg.close_after:
+                    return
+                out.append(self._close())
+            if self.last_t is None:
+                return
+            expected = self.last_t + self.period
+            if t < expected + self.cfg.imu_grace:
+                return
+            self._open(expected, synthetic=True)
+            if self._complete():
+                out.append(self._close())
+
+    def flush(self) -> list[Cycle]:
+        """Close the open cycle now (end of a log): no cycle is opened without an IMU."""
+        return [self._close()] if self.open is not None else []
+
+    # --- frames -----------------------------------------------------------------------------
+
+    def feed(self, msg: can.Message) -> list[Cycle]:
+        """Check one frame and bind it; returns the cycles this closed (with ``advance``)."""
+        t = msg.timestamp if msg.timestamp > self.clock else self.clock
+        out = self.advance(t)
+        self.last_frame = t
+        if self.last_t is None and self.open is None:
+            self.last_t = t - self.period  # anchor the grid: an IMU is expected at t
+        entry = self.checkers.get(msg.arbitration_id)
+        if entry is None:
+            self.stats["ignored" if msg.arbitration_id in self.own_ids else "unknown_id"] += 1
+            if msg.arbitration_id not in self.own_ids:
+                self.counts["unknown_id"] += 1
+            return out
+        i, checker = entry
+        status = checker.check(msg, t)
+        used = status in _USED
+        if i == IMU:
+            if status not in _NO_CRC:
+                out.extend(self._imu(t, checker, used))
+            elif self.open is not None:
+                self.open.rejected |= 1 << IMU
+            return out
+        if i == SPEED:
+            if used and checker.signal_ok[0]:
+                self.speed = (checker.values[0], t)
+            elif self.open is not None:
+                self.open.rejected |= 1 << SPEED
+            else:
+                self.pending_rejected |= 1 << SPEED
+            return out
+        if i == OBSTACLE and not self.use_obstacle:
+            return out  # checked and counted, but the estimator kind does not use it
+        self._bind(i, t, checker, used)
+        if self.open is not None and self._complete():
+            out.append(self._close())
+        return out
+
+    def _imu(self, t: float, checker: MessageChecker, used: bool) -> list[Cycle]:
+        out: list[Cycle] = []
+        cyc = self.open
+        data = (checker.values, checker.signal_ok) if used else None
+        if cyc is not None and cyc.synthetic and t < cyc.t + self.period - self.cfg.bind_early:
+            cyc.received |= 1 << IMU  # a late IMU joins the cycle opened without it
+            if data is not None:
+                cyc.data[IMU] = data
+            else:
+                cyc.rejected |= 1 << IMU
+            return out
+        if self.last_t is not None and t < self.last_t + self.period / 2:
+            self.counts["rate"] += 1
+            if cyc is not None:
+                cyc.rejected |= 1 << IMU
+            return out
+        if cyc is not None:
+            out.append(self._close())
+        self._open(t, synthetic=False)
+        self.open.received |= 1 << IMU
+        if data is not None:
+            self.open.data[IMU] = data
+        else:
+            self.open.rejected |= 1 << IMU
+        if self._complete():
+            out.append(self._close())
+        return out
+
+    def _bind(self, i: int, t: float, checker: MessageChecker, used: bool) -> None:
+        cyc = self.open
+        if cyc is None:
+            self.pending_seen[i] = t
+            if not used:
+                self.pending_rejected |= 1 << i
+                return
+            if self.pending[i] is not None:
+                self.stats["superseded"] += 1
+            self.pending[i] = (t, checker.values, checker.signal_ok)
+            return
+        cyc.received |= 1 << i
+        if not used:
+            cyc.rejected |= 1 << i
+            return
+        if cyc.data[i] is not None:
+            self.stats["superseded"] += 1
+        cyc.data[i] = (checker.values, checker.signal_ok)
+
+    # --- cycle bookkeeping ------------------------------------------------------------------
+
+    def _open(self, t: float, synthetic: bool) -> None:
+        cyc = Cycle(t, synthetic)
+        cyc.rejected = self.pending_rejected
+        since = t - self.cfg.bind_early
+        for i, seen in enumerate(self.pending_seen):
+            if seen >= since:
+                cyc.received |= 1 << i
+            p = self.pending[i]
+            if p is None:
+                continue
+            if p[0] >= since:
+                cyc.data[i] = (p[1], p[2])
+            else:
+                self.counts["late"] += 1
+        self.pending = [None] * 7
+        self.pending_seen = [-math.inf] * 7
+        self.pending_rejected = 0
+        self.open = cyc
+        self.last_t = t
+
+    def _complete(self) -> bool:
+        """Every expected input arrived (used or rejected): the IMU unless the cycle was opened
+        without it, the wheels and the obstacle (when used) that are not silent."""
+        cyc = self.open
+        got = cyc.received
+        t = cyc.t
+        for i in WHEEL:
+            if not got >> i & 1 and not self.by_index[i].silent(t):
+                return False
+        if self.use_obstacle and not got >> OBSTACLE & 1:
+            return self.by_index[OBSTACLE].silent(t)
+        return True
+
+    def _close(self) -> Cycle:
+        cyc = self.open
+        self.open = None
+        return cyc
+
+
+__all__ = ["Assembler", "Cycle", "INPUT_NAMES", "WHEEL", "IMU", "SPEED", "OBSTACLE"]

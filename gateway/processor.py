@@ -1,0 +1,374 @@
+"""The frame processor: the functional core between "frames in" and "frames out".
+
+A deterministic step over the timestamped frame stream, in opendbc's ``CANParser.update`` style
+(time comes in with the frames, never from a clock)::
+
+    state = new_state(config)
+    state, results = process(state, frames, now, latency_us=0.0)
+
+``state`` (:class:`ProcessorState`) holds everything the step depends on (check states, the open
+cycle, the filters); ``process`` advances it in place and returns it (copying a numba bank every
+4 ms would cost more than the filters). Same initial state + same frames + same ``now`` -> same
+results, whatever the batching of the frames. :class:`FrameProcessor` wraps the pair for the
+shells (BRIEF interface 3). Cycle formation is in :mod:`gateway.cycle`, checks in
+:mod:`gateway.checks`.
+
+Per closed cycle (:func:`_estimate`):
+
+1. body acceleration at each corner from the IMU (DESIGN.md section 3 axes)::
+
+       zdd_i = zdd_imu + (y_i - y_imu) phidd - (x_i - x_imu) thetadd
+
+   with phidd, thetadd the roll/pitch accelerations from the differentiated rates, low-passed
+   (time constant ``checks.rate_filter_tau``): neglecting roll and pitch is what costs accuracy
+   on real roads (paper section 6);
+2. vehicle speed: the newest valid VEHICLE_SPEED, held for ``checks.speed_hold``; after that
+   ``checks.fallback_speed`` (status bit SpeedFallback, corners DEGRADED);
+3. obstacle velocity xd_o from OBSTACLE when ``estimator.kind = "srukf_xo"`` (else 0);
+4. one step of the estimator bank (paper eq. 13-14 per corner);
+5. per-corner status: INVALID while the filter was reset and has not re-converged
+   (``out.converged``), or the corner's wheel frames timed out, or an output is not finite;
+   else DEGRADED while any input of the corner (its wheel signals, the IMU, the speed, the
+   obstacle when used) was missing or rejected in the last ``checks.recover_cycles`` cycles;
+   else OK;
+6. VDYN_FL..RR (clipped into the DBC range) and VDYN_STATUS, all stamped with the cycle time.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import can
+import numpy as np
+
+from estimator.bank import EstimatorBank
+from estimator.model import PredictionModel
+from gateway.codec import Codec, fast_message
+from gateway.cycle import IMU, OBSTACLE, SPEED, WHEEL, Assembler, Cycle
+from vdyn.config import Config
+from vdyn.errors import DbcError
+
+
+CORNER_MESSAGES = ("VDYN_FL", "VDYN_FR", "VDYN_RL", "VDYN_RR")
+
+
+class CornerStatus(IntEnum):
+    """``Status`` of VDYN_FL..RR."""
+
+    OK = 0
+    DEGRADED = 1
+    INVALID = 2
+
+
+class Mode(IntEnum):
+    """``Mode`` of VDYN_STATUS."""
+
+    STARTUP = 0  # a filter is converging (start, or after a reset)
+    NORMAL = 1
+    DEGRADED = 2  # some corner not OK
+    LIMP = 3  # no body IMU: the cycle is paced by time and the wheel frames
+
+
+@dataclass(frozen=True, slots=True)
+class CycleResult:
+    """One processed cycle: the frames to send and the estimates (corners FL FR RL RR)."""
+
+    t: float
+    frames: list[can.Message]
+    body_vel: np.ndarray
+    wheel_vel: np.ndarray
+    tire_force: np.ndarray
+    status: np.ndarray
+    x: np.ndarray
+    std: np.ndarray
+    mode: Mode
+    synthetic: bool
+
+
+@dataclass
+class ProcessorState:
+    """Everything the step depends on; build with :func:`new_state`."""
+
+    config: Config
+    codec: Codec
+    assembler: Assembler
+    bank: EstimatorBank
+    lever_x: list[float]  # x_i - x_imu, m
+    lever_y: list[float]  # y_i - y_imu, m
+    out_corner: list  # (frame_id, length, packer) of VDYN_FL..RR
+    out_status: tuple  # the same for VDYN_STATUS
+    cycle_count: int = 0
+    last_problem: list[int] = field(default_factory=lambda: [-(10**9)] * 4)
+    rate_prev: tuple[float, float, float] | None = None  # (t, roll rate, pitch rate)
+    rate_acc: list[float] = field(default_factory=lambda: [0.0, 0.0])  # phidd, thetadd
+    counters: Counter = field(default_factory=Counter)
+
+    @property
+    def stats(self) -> dict:
+        """Counters: cycles, frames in/out, resets, rejections by cause, ignored frames."""
+        a = self.assembler
+        out = {k: self.counters.get(k, 0) for k in
+               ("cycles", "cycles_without_imu", "frames_in", "frames_out", "resets",
+                "gap_resets")}
+        out["rejected"] = dict(sorted(a.counts.items()))
+        out["rejected_total"] = sum(a.counts.values())
+        out["superseded"] = a.stats.get("superseded", 0)
+        out["ignored"] = a.stats.get("ignored", 0)
+        return out
+
+
+def default_backend() -> str:
+    """"numba" when the compiled kernels are installed, else "numpy" (same results)."""
+    return "numba" if importlib.util.find_spec("estimator.kernels") else "numpy"
+
+
+def new_state(config: Config, backend: str | None = None,
+              models: Sequence[PredictionModel] | None = None,
+              codec: Codec | None = None) -> ProcessorState:
+    """The initial state for ``config`` (bank of ``config.estimator.kind``)."""
+    codec = codec or Codec()
+    use_obstacle = config.estimator.kind == "srukf_xo"
+    asm = Assembler(codec, config.checks, config.estimator.sample_time, use_obstacle)
+    bank = EstimatorBank(config.estimator, config.corners, backend=backend or default_backend(),
+                         models=models)
+    g = config.geometry
+    pos = np.array([g.corner_position(c) for c in ("FL", "FR", "RL", "RR")])
+    outs = []
+    for name in (*CORNER_MESSAGES, "VDYN_STATUS"):
+        layout = codec.layout(name)
+        order = [s.name for s in layout.signals]
+        want = (["Status", "BodyVel", "WheelVel", "TireForce"] if name != "VDYN_STATUS" else
+                ["Mode", "CycleCounter", "ProcTime", "Missing", "Rejected", "ResetMask",
+                 "SpeedFallback", "Overrun"])
+        if order != want:
+            raise DbcError(f'{codec.path}: message "{name}" must have the signals '
+                           f'{", ".join(want)} in this order (bits), not {", ".join(order)}')
+        outs.append((layout.frame_id, layout.length, codec.packer(layout.frame_id)))
+    return ProcessorState(config, codec, asm, bank, (pos[:, 0] - g.imu_position[0]).tolist(),
+                          (pos[:, 1] - g.imu_position[1]).tolist(), outs[:4], outs[4])
+
+
+def process(state: ProcessorState, frames: Sequence[can.Message], now: float,
+            latency_us: float = 0.0) -> tuple[ProcessorState, list[CycleResult]]:
+    """Feed ``frames`` (in arrival order), then move time to ``now``; one result per cycle
+    closed. ``latency_us`` (the shell's measured latency of the previous cycle) goes into
+    VDYN_STATUS.ProcTime; replay passes 0."""
+    asm = state.assembler
+    results: list[CycleResult] = []
+    state.counters["frames_in"] += len(frames)
+    for msg in frames:
+        for cyc in asm.feed(msg):
+            results.append(_estimate(state, cyc, latency_us))
+    for cyc in asm.advance(now):
+        results.append(_estimate(state, cyc, latency_us))
+    return state, results
+
+
+def flush(state: ProcessorState, latency_us: float = 0.0
+          ) -> tuple[ProcessorState, list[CycleResult]]:
+    """Process the open cycle as it is (end of a log); replay calls it once at the end."""
+    return state, [_estimate(state, cyc, latency_us) for cyc in state.assembler.flush()]
+
+
+# --- one cycle --------------------------------------------------------------------------------
+
+def _roll_pitch_acc(state: ProcessorState, t: float, p: float, q: float) -> None:
+    """phidd, thetadd: backward difference of the rates over whole sample periods, first-order
+    low-pass (the IMU samples on its own clock; bus jitter is not in the sample spacing)."""
+    period = state.config.estimator.sample_time
+    prev = state.rate_prev
+    state.rate_prev = (t, p, q)
+    if prev is None:
+        state.rate_acc = [0.0, 0.0]
+        return
+    n = round((t - prev[0]) / period)
+    if not 1 <= n <= 3:
+        state.rate_acc = [0.0, 0.0]
+        return
+    dt = n * period
+    alpha = dt / (state.config.checks.rate_filter_tau + dt)
+    acc = state.rate_acc
+    acc[0] += alpha * ((p - prev[1]) / dt - acc[0])
+    acc[1] += alpha * ((q - prev[2]) / dt - acc[1])
+
+
+def _measurements(state: ProcessorState, cyc: Cycle):
+    """y (4, 3) and valid (4, 3) as lists, imu_ok, bits of used frames with a bad signal."""
+    data = cyc.data
+    bad_signal = 0
+    imu = data[IMU]
+    imu_ok = False
+    acc_b = (0.0, 0.0, 0.0, 0.0)
+    ok_az = False
+    if imu is not None:
+        (az, p, q), (ok_az, ok_p, ok_q) = imu
+        if ok_p and ok_q:
+            _roll_pitch_acc(state, cyc.t, p, q)
+        else:
+            state.rate_prev = None
+        if ok_az:
+            phidd, thetadd = state.rate_acc
+            acc_b = [az + ly * phidd - lx * thetadd  # zdd_i, DESIGN.md section 3
+                     for lx, ly in zip(state.lever_x, state.lever_y, strict=True)]
+        imu_ok = ok_az and ok_p and ok_q
+        if not imu_ok:
+            bad_signal |= 1 << IMU
+    else:
+        state.rate_prev = None
+    y = []
+    valid = []
+    wheel_ok = []
+    for i in WHEEL:
+        d = data[i]
+        if d is None:
+            y.append((acc_b[i], 0.0, 0.0))
+            valid.append((ok_az, False, False))
+            wheel_ok.append(False)
+            continue
+        (acc, z_d), (ok_a, ok_z) = d
+        y.append((acc_b[i], acc, z_d))
+        valid.append((ok_az, ok_a, ok_z))
+        wheel_ok.append(ok_a and ok_z)
+        if not (ok_a and ok_z):
+            bad_signal |= 1 << i
+    return y, valid, wheel_ok, imu_ok, bad_signal
+
+
+def _obstacle(state: ProcessorState, cyc: Cycle) -> tuple[list[float], bool]:
+    d = cyc.data[OBSTACLE]
+    if d is None:
+        return [0.0] * 4, False
+    values, ok = d
+    return [v if k else 0.0 for v, k in zip(values, ok, strict=True)], all(ok)
+
+
+_NO_OBSTACLE = [0.0] * 4
+
+
+def _estimate(state: ProcessorState, cyc: Cycle, latency_us: float) -> CycleResult:
+    cfg = state.config
+    checks = cfg.checks
+    asm = state.assembler
+    if asm.gap_reset:
+        asm.gap_reset = False
+        state.bank.reset()
+        state.rate_prev = None
+        state.counters["gap_resets"] += 1
+    y, valid, wheel_ok, imu_ok, bad_signal = _measurements(state, cyc)
+    speed, t_speed = asm.speed
+    fallback = not cyc.t - t_speed <= checks.speed_hold
+    v = checks.fallback_speed if fallback else speed
+    xd_o, obstacle_ok = _obstacle(state, cyc) if asm.use_obstacle else (_NO_OBSTACLE, True)
+    out = state.bank.step(np.array(y), np.array(valid), v, np.array(xd_o))
+
+    k = state.cycle_count
+    common_problem = not imu_ok or fallback or not obstacle_ok
+    reset = out.reset.tolist()
+    converged = out.converged.tolist()
+    finite = [math.isfinite(a + b + c) for a, b, c in
+              zip(out.body_vel.tolist(), out.wheel_vel.tolist(), out.tire_force.tolist(),
+                  strict=True)]
+    status = [0, 0, 0, 0]
+    last_problem = state.last_problem
+    for c in WHEEL:
+        if common_problem or not wheel_ok[c]:
+            last_problem[c] = k
+        if (reset[c] or not converged[c] or not finite[c]
+                or asm.by_index[c].timed_out(cyc.t)):
+            status[c] = CornerStatus.INVALID
+        elif k - last_problem[c] < checks.recover_cycles:
+            status[c] = CornerStatus.DEGRADED
+    limp = cyc.synthetic or asm.by_index[IMU].timed_out(cyc.t)
+    mode = (Mode.LIMP if limp else Mode.STARTUP if not all(converged)
+            else Mode.DEGRADED if any(status) else Mode.NORMAL)
+    frames = _encode(state, cyc, out, status, mode, fallback, bad_signal, latency_us)
+
+    state.cycle_count = k + 1
+    counters = state.counters
+    counters["cycles"] += 1
+    counters["cycles_without_imu"] += cyc.synthetic
+    counters["frames_out"] += len(frames)
+    counters["resets"] += sum(reset)
+    return CycleResult(cyc.t, frames, out.body_vel, out.wheel_vel, out.tire_force,
+                       np.array(status, dtype=np.int64), out.x, out.std, mode, cyc.synthetic)
+
+
+def _encode(state: ProcessorState, cyc: Cycle, out, status: list[int], mode: Mode,
+            fallback: bool, bad_signal: int, latency_us: float) -> list[can.Message]:
+    """VDYN_FL..RR and VDYN_STATUS of a cycle; values clipped into the DBC range by the
+    compiled packers (a non-finite value is sent as 0 with Status INVALID)."""
+    codec = state.codec
+    counter = state.cycle_count
+    t = cyc.t
+    frames = []
+    bv, wv, tf = out.body_vel.tolist(), out.wheel_vel.tolist(), out.tire_force.tolist()
+    st = status
+    for c, (frame_id, length, pack) in enumerate(state.out_corner):
+        payload = pack(st[c], bv[c], wv[c], tf[c], counter)  # DBC order: Status, Body, Wheel, F
+        frames.append(fast_message(t, frame_id, codec.protect(frame_id, payload, length)))
+    asm = state.assembler
+    missing = 0
+    data = cyc.data
+    for i in (*WHEEL, IMU):
+        if data[i] is None:
+            missing |= 1 << i
+    if asm.use_obstacle and data[OBSTACLE] is None:
+        missing |= 1 << OBSTACLE
+    if asm.by_index[SPEED].timed_out(t):
+        missing |= 1 << SPEED
+    reset = out.reset.tolist()
+    reset_mask = reset[0] | reset[1] << 1 | reset[2] << 2 | reset[3] << 3
+    proc = round(latency_us) if math.isfinite(latency_us) else 4095
+    frame_id, length, pack = state.out_status
+    payload = pack(int(mode), counter & 0xFFFF, proc, missing, (cyc.rejected | bad_signal) & 0x7F,
+                   reset_mask, int(fallback),
+                   int(latency_us > state.config.estimator.sample_time * 1e6), counter)
+    frames.append(fast_message(t, frame_id, codec.protect(frame_id, payload, length)))
+    return frames
+
+
+# --- the shell-facing wrapper (BRIEF interface 3) ---------------------------------------------
+
+class FrameProcessor:
+    """``proc = FrameProcessor(config)``; ``proc.warm_up()``;
+    ``results = proc.process(frames, now, latency_us=0.0)``; ``proc.stats``.
+
+    Parameters
+    ----------
+    config : the whole configuration (``[estimator]``, ``[vehicle]``, ``[checks]``)
+    backend : "numba" | "numpy" | None (numba when the compiled kernels are available)
+    models : optional four prediction models (FMU), forwarded to the bank
+    """
+
+    def __init__(self, config: Config, backend: str | None = None,
+                 models: Sequence[PredictionModel] | None = None,
+                 codec: Codec | None = None) -> None:
+        self.config = config
+        self.state = new_state(config, backend, models, codec)
+
+    def warm_up(self) -> None:
+        """Compile and dry-run the bank (state stays initial)."""
+        self.state.bank.warm_up()
+
+    def process(self, frames: Sequence[can.Message], now: float,
+                latency_us: float = 0.0) -> list[CycleResult]:
+        self.state, results = process(self.state, frames, now, latency_us)
+        return results
+
+    def flush(self, latency_us: float = 0.0) -> list[CycleResult]:
+        """Process the open cycle as it is (end of a log)."""
+        self.state, results = flush(self.state, latency_us)
+        return results
+
+    @property
+    def stats(self) -> dict:
+        return self.state.stats
+
+
+__all__ = ["FrameProcessor", "CycleResult", "CornerStatus", "Mode", "ProcessorState",
+           "new_state", "process", "flush", "default_backend", "CORNER_MESSAGES"]
