@@ -79,6 +79,10 @@ class EstimatorBank:
             raise EstimatorError(f'backend must be "numba" or "numpy", not "{backend}"')
         if len(corners) != N_CORNER:
             raise EstimatorError(f"the bank needs {N_CORNER} corners, got {len(corners)}")
+        if models is None and config.model == "fmu":  # [estimator] model = "fmu", fmu = PATH
+            from estimator.fmu import open_models
+
+            models = open_models(config.fmu, corners)
         if models is not None:
             if len(models) != N_CORNER:
                 raise EstimatorError(f"the bank needs {N_CORNER} models, got {len(models)}")

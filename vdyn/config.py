@@ -284,4 +284,9 @@ def load_config(path: str | Path | None) -> Config:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: not valid TOML: {err}") from err
-    return config_from_dict(doc, str(path))
+    config = config_from_dict(doc, str(path))
+    fmu = Path(config.estimator.fmu).expanduser()
+    if config.estimator.fmu and not fmu.is_absolute():  # estimator.fmu: relative to the file
+        config = dataclasses.replace(config, estimator=dataclasses.replace(
+            config.estimator, fmu=str(path.parent / fmu)))
+    return config

@@ -103,3 +103,21 @@ def test_bank_with_fmu_models_equals_native_bank(fmu2: Path, tmp_path: Path) -> 
     finally:
         for m in models:
             m.close()
+
+
+def test_config_file_selects_the_fmu_in_the_bank(fmu2: Path, tmp_path: Path) -> None:
+    """load_config resolves ``fmu`` against the file's folder; the bank loads the four FMU
+    instances itself when given no models (the hook the frame processor relies on)."""
+    from estimator.fmu.model import FmuModel
+    from vdyn.config import load_config
+
+    (tmp_path / "qc.fmu").write_bytes(fmu2.read_bytes())
+    conf = tmp_path / "vdyn.toml"
+    conf.write_text('[estimator]\nmodel = "fmu"\nfmu = "qc.fmu"\n')
+    config = load_config(conf)
+    assert Path(config.estimator.fmu) == tmp_path / "qc.fmu"
+    bank = EstimatorBank(config.estimator, config.corners, backend="numba")
+    assert bank.backend == "numpy"
+    assert all(isinstance(f.model, FmuModel) for f in bank._filters)
+    out = bank.step(np.zeros((4, 3)), np.ones((4, 3), dtype=bool), 10.0, np.zeros(4))
+    assert np.all(np.isfinite(out.x))
