@@ -37,68 +37,70 @@ NS = 2 * NX + 1
 
 @njit(cache=True)
 def _damper_map(vd, m):
+    """np.interp over the characteristic points, end segments extended (no array views: a view
+    costs more than the whole interpolation)."""
     n = int(m[P_NPTS])
-    V = m[P_MAP:P_MAP + n]
-    nm = (m.shape[0] - P_MAP) // 2
-    F = m[P_MAP + nm:P_MAP + nm + n]
-    if vd < V[0]:
-        return F[0] + (F[1] - F[0]) / (V[1] - V[0]) * (vd - V[0])
-    if vd > V[n - 1]:
-        return F[n - 1] + (F[n - 1] - F[n - 2]) / (V[n - 1] - V[n - 2]) * (vd - V[n - 1])
+    v0 = P_MAP
+    f0 = P_MAP + (m.shape[0] - P_MAP) // 2
+    if vd < m[v0]:
+        return m[f0] + (m[f0 + 1] - m[f0]) / (m[v0 + 1] - m[v0]) * (vd - m[v0])
+    if vd > m[v0 + n - 1]:
+        a, b = v0 + n - 1, f0 + n - 1
+        return m[b] + (m[b] - m[b - 1]) / (m[a] - m[a - 1]) * (vd - m[a])
     k = 0
-    while k < n - 2 and vd >= V[k + 1]:
+    while k < n - 2 and vd >= m[v0 + k + 1]:
         k += 1
-    if vd == V[k + 1]:
-        return F[k + 1]
-    return (F[k + 1] - F[k]) / (V[k + 1] - V[k]) * (vd - V[k]) + F[k]
+    if vd == m[v0 + k + 1]:
+        return m[f0 + k + 1]
+    return ((m[f0 + k + 1] - m[f0 + k]) / (m[v0 + k + 1] - m[v0 + k]) * (vd - m[v0 + k])
+            + m[f0 + k])
 
 
 @njit(cache=True)
-def _derivs(x, v, xdo, m, out):
-    """dx/dt, eq. 6/12 (quarter_car.derivatives)."""
-    dx = x[2] - x[0]
-    dv = x[3] - x[1]
+def _derivs(X, i, v, xdo, m, O, o):
+    """O[o] = dx/dt at X[i], eq. 6/12 (quarter_car.derivatives)."""
+    dx = X[i, 2] - X[i, 0]
+    dv = X[i, 3] - X[i, 1]
     i_wb = m[P_IA] + m[P_IB] * dx  # eq. 1
     F_s = m[P_KB] * (i_wb * i_wb) * dx
     F_d = i_wb * _damper_map(i_wb * dv, m)  # eq. 9
     F_f = i_wb * m[P_FFC] * math.tanh(dv / m[P_EPS])  # eq. 10
-    xd_g = -m[P_BETA] * v * x[4] + xdo  # eq. 8 / 12
-    F_st = m[P_KW] * (x[4] - x[2])
-    F_dt = m[P_DW] * (xd_g - x[3])
-    out[0] = x[1]
-    out[1] = (F_s + F_d + F_f) / m[P_MB]
-    out[2] = x[3]
-    out[3] = (-F_s - F_d + F_st + F_dt - F_f) / m[P_MW]
-    out[4] = xd_g
+    xd_g = -m[P_BETA] * v * X[i, 4] + xdo  # eq. 8 / 12
+    F_st = m[P_KW] * (X[i, 4] - X[i, 2])
+    F_dt = m[P_DW] * (xd_g - X[i, 3])
+    O[o, 0] = X[i, 1]
+    O[o, 1] = (F_s + F_d + F_f) / m[P_MB]
+    O[o, 2] = X[i, 3]
+    O[o, 3] = (-F_s - F_d + F_st + F_dt - F_f) / m[P_MW]
+    O[o, 4] = xd_g
 
 
 @njit(cache=True)
-def _rk4(x, v, xdo, m, dt, sub, w):
-    """In place: x <- RK4 step (model.rk4); w is (5, 5) scratch."""
+def _rk4(X, i, v, xdo, m, dt, sub, W):
+    """In place: X[i] <- RK4 step (model.rk4); W (5, 5) scratch: rows k1..k4, stage point."""
     h = dt / sub
-    k1, k2, k3, k4, t = w[0], w[1], w[2], w[3], w[4]
     for _ in range(sub):
-        _derivs(x, v, xdo, m, k1)
+        _derivs(X, i, v, xdo, m, W, 0)
         for j in range(NX):
-            t[j] = x[j] + 0.5 * h * k1[j]
-        _derivs(t, v, xdo, m, k2)
+            W[4, j] = X[i, j] + 0.5 * h * W[0, j]
+        _derivs(W, 4, v, xdo, m, W, 1)
         for j in range(NX):
-            t[j] = x[j] + 0.5 * h * k2[j]
-        _derivs(t, v, xdo, m, k3)
+            W[4, j] = X[i, j] + 0.5 * h * W[1, j]
+        _derivs(W, 4, v, xdo, m, W, 2)
         for j in range(NX):
-            t[j] = x[j] + h * k3[j]
-        _derivs(t, v, xdo, m, k4)
+            W[4, j] = X[i, j] + h * W[2, j]
+        _derivs(W, 4, v, xdo, m, W, 3)
         for j in range(NX):
-            x[j] = x[j] + (h / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+            X[i, j] = X[i, j] + (h / 6.0) * (W[0, j] + 2.0 * W[1, j] + 2.0 * W[2, j] + W[3, j])
 
 
 @njit(cache=True)
-def _meas(x, v, xdo, m, d, out):
-    """y = [xdd_b, xdd_w, z_d] (eq. 11); d is (5,) scratch."""
-    _derivs(x, v, xdo, m, d)
-    out[0] = d[1]
-    out[1] = d[3]
-    out[2] = (m[P_IA] + m[P_IB] * (x[2] - x[0])) * (x[0] - x[2])
+def _meas(X, i, v, xdo, m, W, Y):
+    """Y[i] = [xdd_b, xdd_w, z_d] at X[i] (eq. 11); W (>=1, 5) scratch."""
+    _derivs(X, i, v, xdo, m, W, 0)
+    Y[i, 0] = W[0, 1]
+    Y[i, 1] = W[0, 3]
+    Y[i, 2] = (m[P_IA] + m[P_IB] * (X[i, 2] - X[i, 0])) * (X[i, 0] - X[i, 2])
 
 
 @njit(cache=True)
@@ -207,7 +209,7 @@ def _srukf_predict(x, S, v, xdo, m, C, I, work):
     d = work[155:160]
     _sigma(x, S, gamma, X)  # 1.
     for i in range(NS):
-        _rk4(X[i], v, xdo, m, C[C_DT], I[I_SUB], rk)  # 2.
+        _rk4(X, i, v, xdo, m, C[C_DT], I[I_SUB], rk)  # 2.
     for j in range(NX):  # 3.
         t = W0m * X[0, j]
         for i in range(1, NS):
@@ -242,7 +244,8 @@ def _srukf_corner(x, S, y, valid, v, xdo, m, C, I, work):
     A = work[55:130].reshape((3 * NX, NX))
     d = work[155:160]
     Y = work[160:193].reshape((NS, 3))
-    yt, yh, nu = work[193:196], work[196:199], work[199:202]
+    rk = work[130:155].reshape((5, NX))
+    yh, nu = work[196:199], work[199:202]
     Sy = work[202:211].reshape((3, 3))
     Pxy = work[211:226].reshape((NX, 3))
     K = work[226:241].reshape((NX, 3))
@@ -250,11 +253,11 @@ def _srukf_corner(x, S, y, valid, v, xdo, m, C, I, work):
     if I[I_REDRAW]:
         _sigma(x, S, gamma, X)  # 6.
     for i in range(NS):  # 7.
-        _meas(X[i], v, xdo, m, d, yt)
+        _meas(X, i, v, xdo, m, rk, Y)
         c = 0
         for k in range(3):
             if valid[k]:
-                Y[i, c] = yt[k]
+                Y[i, c] = Y[i, k]
                 c += 1
     for c in range(mv):  # 8.
         t = W0m * Y[0, c]

@@ -1,0 +1,47 @@
+"""Shared fixtures of the estimator tests: a simulated quarter-car run, the compiled kernels."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from estimator import quarter_car as qc
+from estimator.params import EstimatorConfig, VehicleParams
+
+
+def simulate_corner(n: int, p: VehicleParams, seed: int = 0, v: float = 20.0,
+                    sensor_std=(0.3, 0.2, 1e-4), dt: float = 0.004, substeps: int = 8):
+    """The quarter car itself driven by a random road (a first-order filtered white road
+    velocity, fed through the obstacle input of eq. 12) plus white process noise on the
+    velocities; noisy measurements. Returns (x (n,5), y (n,3), tire force (n,), road rate (n,))."""
+    rng = np.random.default_rng(seed)
+    x = np.zeros(5)
+    X, Y, F, R = (np.empty((n, 5)), np.empty((n, 3)), np.empty(n), np.empty(n))
+    road = 0.0
+    for k in range(n):
+        road = 0.98 * road + rng.normal(scale=0.05)
+        x = qc.rk4_step(x, v, road, p, dt, substeps=substeps)
+        x[qc.XD_B] += rng.normal(scale=1e-3)
+        x[qc.XD_W] += rng.normal(scale=1e-2)
+        X[k] = x
+        Y[k] = qc.measurements(x, v, road, p) + rng.normal(size=3) * np.asarray(sensor_std)
+        F[k] = qc.tire_force(x, v, road, p)
+        R[k] = road
+    return X, Y, F, R
+
+
+@pytest.fixture(scope="session")
+def corner_run():
+    """600 samples of the default corner."""
+    return simulate_corner(600, VehicleParams(), seed=3)
+
+
+@pytest.fixture(scope="session")
+def compiled_kernels():
+    """Compile (or load from the numba cache) the bank kernels once for the session."""
+    from estimator.bank import EstimatorBank
+
+    for kind in ("srukf", "ekf"):
+        bank = EstimatorBank(EstimatorConfig(kind=kind), [VehicleParams()] * 4, backend="numba")
+        bank.warm_up()
+    return True
