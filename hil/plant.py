@@ -298,10 +298,11 @@ def initial_state(p: PlantParams, road0: Array) -> Array:
     return x
 
 
-def simulate_plant(p: PlantParams, road: object, duration: float, sample_time: float = 0.004
-                   ) -> PlantRun:
+def simulate_plant(p: PlantParams, road: object, duration: float, sample_time: float = 0.004,
+                   x0: Array | None = None) -> PlantRun:
     """Run the plant over ``road`` (a :class:`hil.roads.RoadInput` or ``RigInput``: anything with
-    ``at(t) -> (height, velocity)`` of shape (len(t), 4)) for ``duration`` s."""
+    ``at(t) -> (height, velocity)`` of shape (len(t), 4)) for ``duration`` s, from ``x0``
+    (layout of ``N_STATE``; default :func:`initial_state` on the road)."""
     n = int(round(duration / sample_time)) + 1
     h = sample_time / p.substeps
     t_half = np.arange(2 * (n - 1) * p.substeps + 1) * (0.5 * h)
@@ -312,7 +313,8 @@ def simulate_plant(p: PlantParams, road: object, duration: float, sample_time: f
     states = np.empty((n, N_STATE))
     derivs = np.empty((n, N_STATE))
     tire = np.empty((n, 4))
-    integrate(pk.scal, pk.corner, pk.dmp_v, pk.dmp_f, initial_state(p, zg[0]), h, p.substeps,
+    x0 = initial_state(p, zg[0]) if x0 is None else np.asarray(x0, dtype=float)
+    integrate(pk.scal, pk.corner, pk.dmp_v, pk.dmp_f, x0, h, p.substeps,
               zg, zgd, states, derivs, tire)
     return _outputs(p, pk, states, derivs, tire, zg[:: 2 * p.substeps], zgd[:: 2 * p.substeps],
                     np.arange(n) * sample_time)

@@ -272,16 +272,17 @@ class RigInput:
         arg = 2 * math.pi * self.f_start * (np.exp(k * tc) - 1.0) / k  # instantaneous phase
         f = self.f_start * np.exp(k * tc)
         amp = np.minimum(self.a_max, self.v_max / (2 * math.pi * f))
-        ramp = np.clip(t / 1.0, 0.0, 1.0)  # 1 s fade-in from rest
+        tr = np.clip(t, 0.0, 1.0)  # 1 s raised-cosine fade-in from rest
+        ramp = 0.5 * (1.0 - np.cos(np.pi * tr))
+        dramp = np.where((t > 0.0) & (t < 1.0), 0.5 * np.pi * np.sin(np.pi * tr), 0.0)
+        damp = np.where((amp < self.a_max) & (t < self.duration), -amp * k, 0.0)  # d(amp)/dt
         z = np.empty((t.size, 4))
         zd = np.empty((t.size, 4))
         for c in range(4):
             ph = arg + self.phase[c]
             z[:, c] = ramp * amp * np.sin(ph)
-            # d/dt of amp*sin(ph); d(amp)/dt is small next to amp*2*pi*f and is kept
-            damp = np.where(amp < self.a_max, -amp * k, 0.0)
-            zd[:, c] = ramp * (amp * 2 * math.pi * f * np.cos(ph) + damp * np.sin(ph))
-            zd[:, c] += np.where(t < 1.0, amp * np.sin(ph), 0.0) * (t >= 0)
+            zd[:, c] = (dramp * amp * np.sin(ph) + ramp * damp * np.sin(ph)
+                        + ramp * amp * 2 * math.pi * f * np.cos(ph) * (t < self.duration))
         return z, zd
 
     def obstacle_velocity(self, t: Array) -> Array:

@@ -224,18 +224,24 @@ def build_frames(sv: SensorValues, sensors: SensorConfig, rng: np.random.Generat
 
 
 def corner_body_accel(sv: SensorValues, geometry: Geometry, sample_time: float,
-                      lever_arm: bool = True) -> Array:
-    """Body acceleration at each corner from the IMU (N, 4): the IMU's vertical acceleration plus,
-    with ``lever_arm``, (y_i - y_imu) roll_acc - (x_i - x_imu) pitch_acc, the angular
-    accelerations by backward differences of the rates (paper eq. 4 without the small
-    centripetal term); without it the paper's approximation (IMU value at every corner)."""
+                      tau: float = 0.02, lever_arm: bool = True) -> Array:
+    """Body acceleration at each corner from the IMU (N, 4), as the frame processor forms it:
+    zdd_i = zdd_imu + (y_i - y_imu) phidd - (x_i - x_imu) thetadd (paper eq. 4 without the small
+    centripetal term), phidd and thetadd the backward differences of the rates through a
+    first-order low-pass of time constant ``tau`` (``checks.rate_filter_tau``). Without
+    ``lever_arm``: the paper's approximation, the IMU value at every corner."""
     out = np.repeat(sv.imu_accel[:, None], 4, axis=1)
     if not lever_arm:
         return out
-    ra = np.diff(sv.roll_rate, prepend=sv.roll_rate[0]) / sample_time
-    pa = np.diff(sv.pitch_rate, prepend=sv.pitch_rate[0]) / sample_time
+    from scipy.signal import lfilter
+
+    a = sample_time / (tau + sample_time)
+    acc = []
+    for rate in (sv.roll_rate, sv.pitch_rate):
+        d = np.diff(rate, prepend=rate[0]) / sample_time
+        acc.append(lfilter([a], [1.0, a - 1.0], d))
     x0, y0 = geometry.imu_position[0], geometry.imu_position[1]
     for c, name in enumerate(CORNERS):
         x, y = geometry.corner_position(name)
-        out[:, c] += (y - y0) * ra - (x - x0) * pa
+        out[:, c] += (y - y0) * acc[0] - (x - x0) * acc[1]
     return out

@@ -1,0 +1,153 @@
+"""The plant is the truth: check it against physics, not against the observer's model."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from estimator.params import GRAVITY, Geometry, VehicleParams
+from hil import plant as pl
+
+
+class Flat:
+    """A road at height zero (or a given (4,) profile function of t)."""
+
+    def __init__(self, fn=None):
+        self.fn = fn
+
+    def at(self, t):
+        t = np.asarray(t, float)
+        if self.fn is None:
+            return np.zeros((t.size, 4)), np.zeros((t.size, 4))
+        return self.fn(t)
+
+
+def undamped(p: VehicleParams) -> VehicleParams:
+    return replace(p, damper_force=tuple(0.0 for _ in p.damper_force), friction_force=0.0,
+                   tire_damping=0.0, transmission_slope=0.0)
+
+
+def params(kind, corner=VehicleParams(), geometry=Geometry(), **kw):
+    return pl.PlantParams(corners=(corner,) * 4, geometry=geometry, kind=kind, **kw)
+
+
+def two_mass_modes(p: VehicleParams):
+    """Analytic natural frequencies (Hz) and mode shapes of the undamped linear quarter car."""
+    k_s = p.spring_stiffness * p.transmission_ratio**2
+    k = np.array([[k_s, -k_s], [-k_s, k_s + p.tire_stiffness]])
+    m = np.diag([p.body_mass, p.wheel_mass])
+    w2, vec = np.linalg.eig(np.linalg.solve(m, k))
+    order = np.argsort(w2)
+    return np.sqrt(w2[order]) / (2 * np.pi), vec[:, order]
+
+
+def measured_frequency(signal, dt):
+    """Frequency from the zero crossings (linear interpolation) of a pure oscillation."""
+    s = np.signbit(signal)
+    idx = np.nonzero(s[1:] != s[:-1])[0]
+    times = idx * dt + dt * signal[idx] / (signal[idx] - signal[idx + 1])
+    return (len(times) - 1) / 2 / (times[-1] - times[0])
+
+
+@pytest.mark.parametrize("kind", [pl.FULL, pl.QUARTER])
+def test_static_load_at_rest(kind):
+    geometry = Geometry(cog_to_front_axle=1.1)  # unequal axle loads
+    p = params(kind, geometry=geometry)
+    run = pl.simulate_plant(p, Flat(), 2.0)
+    expected = pl.static_tire_loads(p)
+    assert np.allclose(run.tire_force, expected, rtol=1e-9)
+    assert np.max(np.abs(run.body_vel)) < 1e-9 and np.max(np.abs(run.wheel_pos)) < 1e-9
+    if kind == pl.FULL:
+        m = 4 * VehicleParams().body_mass
+        front = m * GRAVITY * (2.5 - 1.1) / 2.5 / 2 + VehicleParams().wheel_mass * GRAVITY
+        assert expected[0] == pytest.approx(front)
+        assert expected.sum() == pytest.approx((m + 4 * VehicleParams().wheel_mass) * GRAVITY)
+
+
+@pytest.mark.parametrize("kind", [pl.FULL, pl.QUARTER])
+def test_body_and_wheel_hop_frequencies(kind):
+    corner = undamped(VehicleParams())
+    p = params(kind, corner=corner, cubic_ratio=0.0)
+    freqs, modes = two_mass_modes(corner)
+    for mode in (0, 1):
+        x0 = np.zeros(pl.N_STATE)
+        shape = modes[:, mode] / np.max(np.abs(modes[:, mode])) * 1e-3  # 1 mm, linear range
+        x0[0:4] = shape[1]  # wheels
+        x0[pl.B] = shape[0]  # body heave (full) / FL body (quarter)
+        if kind == pl.QUARTER:
+            x0[pl.B:pl.B + 4] = shape[0]
+        run = pl.simulate_plant(p, Flat(), 20.0 if mode == 0 else 2.0, 0.001 if mode else 0.004,
+                                x0=x0)
+        sig = run.body_pos[:, 0] if mode == 0 else run.wheel_pos[:, 0]
+        f = measured_frequency(sig, run.t[1])
+        assert f == pytest.approx(freqs[mode], rel=0.01), (mode, f, freqs)
+    assert 1.0 < freqs[0] < 1.6 and 10 < freqs[1] < 13  # ROMO corner: body ~1.3, hop ~11 Hz
+
+
+def quarter_energy(run, p: VehicleParams):
+    k_s = p.spring_stiffness * p.transmission_ratio**2
+    s = run.wheel_pos - run.body_pos
+    return (0.5 * p.body_mass * run.body_vel**2 + 0.5 * p.wheel_mass * run.wheel_vel**2
+            + 0.5 * k_s * s**2 + 0.5 * p.tire_stiffness * (run.wheel_pos - run.road)**2)[:, 0]
+
+
+def test_energy_is_kept_without_damping_and_decays_with_it():
+    x0 = np.zeros(pl.N_STATE)
+    x0[pl.B:pl.B + 4] = 0.02  # body 2 cm up
+    free = replace(undamped(VehicleParams()))
+    run = pl.simulate_plant(params(pl.QUARTER, corner=free), Flat(), 5.0, x0=x0)
+    e = quarter_energy(run, free)
+    assert np.max(np.abs(e / e[0] - 1)) < 1e-6
+    damped = replace(VehicleParams(), transmission_slope=0.0)
+    run = pl.simulate_plant(params(pl.QUARTER, corner=damped), Flat(), 5.0, x0=x0)
+    e = quarter_energy(run, damped)
+    assert np.all(np.diff(e) <= 1e-9 * e[0])  # never gains energy
+    assert e[-1] < 0.01 * e[0]
+
+
+def test_tire_lifts_off_and_never_pulls():
+    def drop(t):  # the road falls 6 cm in 5 ms at t = 0.5 s
+        z = -0.06 * np.clip((t - 0.5) / 0.005, 0, 1)
+        zd = np.where((t >= 0.5) & (t < 0.505), -0.06 / 0.005, 0.0)
+        return np.repeat(z[:, None], 4, 1), np.repeat(zd[:, None], 4, 1)
+
+    for kind in (pl.FULL, pl.QUARTER):
+        run = pl.simulate_plant(params(kind), Flat(drop), 2.0)
+        off = run.tire_force[:, 0] == 0.0
+        assert off.sum() >= 3 and np.all(run.tire_force >= 0.0)
+        # in the air the wheel falls faster than g (the suspension pushes it down)
+        assert np.all(run.wheel_acc[off, 0] < -GRAVITY)
+        assert run.tire_force[-1, 0] == pytest.approx(pl.static_tire_loads(params(kind))[0],
+                                                      rel=0.02)
+
+
+def test_compiled_derivatives_equal_the_python_reference():
+    rng = np.random.default_rng(3)
+    for kind in (pl.FULL, pl.QUARTER):
+        p = params(kind)
+        pk = pl.pack(p)
+        for _ in range(20):
+            x = rng.normal(0, 0.03, pl.N_STATE)
+            zg, zgd = rng.normal(0, 0.02, 4), rng.normal(0, 0.5, 4)
+            ref, ft_ref = pl.derivatives_ref(p, x, zg, zgd)
+            dx, ft = np.empty(pl.N_STATE), np.empty(4)
+            pl._deriv(pk.scal, pk.corner, pk.dmp_v, pk.dmp_f, x, zg, zgd, dx, ft)
+            assert np.allclose(dx, ref, rtol=1e-12, atol=1e-12)
+            assert np.allclose(ft, ft_ref, rtol=1e-12)
+
+
+def test_full_vehicle_suspension_is_stiffer_than_the_observers_linearisation():
+    """The preloaded spring on a progressive ratio adds F_0 i_b / i_a of stiffness: the truth is
+    not the observer's F_s = k_b i_wb^2 s."""
+    p = params(pl.FULL)
+    pk = pl.pack(p)
+    cp = pk.corner[0]
+    s = 1e-4
+    f_plus, _ = pl._suspension(pl.FULL, cp, pk.dmp_v[0], pk.dmp_f[0], s, 0.0)
+    f_minus, _ = pl._suspension(pl.FULL, cp, pk.dmp_v[0], pk.dmp_f[0], -s, 0.0)
+    k_true = (f_plus - f_minus) / (2 * s)
+    c = VehicleParams()
+    k_obs = c.spring_stiffness * c.transmission_ratio**2
+    f0 = pl.static_body_loads(p)[0]
+    assert k_true == pytest.approx(k_obs + f0 * c.transmission_slope / c.transmission_ratio,
+                                   rel=1e-6)
