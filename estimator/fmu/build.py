@@ -29,6 +29,7 @@ MODEL_SOURCES = ("quarter_car.h", "quarter_car.c")
 WRAPPERS = {2: "fmi2_quarter_car.c", 3: "fmi3_quarter_car.c"}
 HEADERS = {2: ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"),
            3: ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h")}
+DEFAULT_ORDER = (0, 1, 2, 3, 4)
 CFLAGS = ("-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wextra", "-ffp-contract=off")
 
 # SI base-unit exponents of the units the variables use
@@ -105,8 +106,10 @@ def _unit_xml(name: str, exponents: dict[str, int]) -> str:
         f'    <Unit name="{name}"/>'
 
 
-def model_description_fmi2(guid: str, params: VehicleParams | None = None) -> str:
-    """``modelDescription.xml`` of the shipped FMU, starts = ``params`` (default: ROMO)."""
+def model_description_fmi2(guid: str, params: VehicleParams | None = None,
+                           state_order: tuple[int, ...] = DEFAULT_ORDER) -> str:
+    """``modelDescription.xml`` of the shipped FMU, starts = ``params`` (default: ROMO);
+    the continuous-state vector is ``STATES[state_order[k]]``, k = 0..4."""
     variables, index = _fmi2_variables(params or VehicleParams())
 
     def unknowns(names: tuple[str, ...]) -> str:
@@ -118,12 +121,13 @@ def model_description_fmi2(guid: str, params: VehicleParams | None = None) -> st
     return template.substitute(
         guid=guid, version=__version__, model_identifier=C.MODEL_IDENTIFIER,
         source_files=files, units=units, variables="\n".join(variables),
-        outputs=unknowns(C.OUTPUTS), derivatives=unknowns(C.DERIVATIVES),
+        outputs=unknowns(C.OUTPUTS),
+        derivatives=unknowns(tuple(C.DERIVATIVES[k] for k in state_order)),
         initial_unknowns=unknowns(C.OUTPUTS + C.DERIVATIVES))
 
 
-def _guid(fmi_version: int) -> str:
-    h = hashlib.sha256()
+def _guid(fmi_version: int, state_order: tuple[int, ...]) -> str:
+    h = hashlib.sha256(repr(state_order).encode())
     for name in (*MODEL_SOURCES, WRAPPERS[fmi_version], f"modelDescription{fmi_version}.xml"):
         h.update((SRC / name).read_bytes())
     return "{" + str(uuid.UUID(bytes=h.digest()[:16], version=4)) + "}"
@@ -140,19 +144,25 @@ def _compile(sources: list[Path], include: list[Path], library: Path) -> None:
         raise FmuError(f"{library.name}: gcc failed ({proc.returncode}):\n{proc.stderr.strip()}")
 
 
-def build_fmu(output: str | Path, fmi_version: int = 2) -> Path:
-    """Compile the quarter car into the FMU ``output`` (a .fmu zip) and return its path."""
+def build_fmu(output: str | Path, fmi_version: int = 2,
+              state_order: tuple[int, ...] = DEFAULT_ORDER) -> Path:
+    """Compile the quarter car into the FMU ``output`` (a .fmu zip) and return its path.
+
+    ``state_order`` permutes the FMU's continuous-state vector (state k is
+    ``contract.STATES[state_order[k]]``), as other tools order their states (tests use it)."""
     if fmi_version not in WRAPPERS:
         raise FmuError(f"vdyn fmu build: FMI version must be 2 or 3, not {fmi_version}")
     if not (SRC / WRAPPERS[fmi_version]).is_file():
         raise FmuError(f"vdyn fmu build: no FMI {fmi_version} wrapper in {SRC}")
     output = Path(output)
-    guid = _guid(fmi_version)
+    if sorted(state_order) != list(DEFAULT_ORDER):
+        raise FmuError(f"vdyn fmu build: state_order {state_order} is not a permutation of 0..4")
+    guid = _guid(fmi_version, state_order)
     if fmi_version == 2:
-        xml = model_description_fmi2(guid)
+        xml = model_description_fmi2(guid, state_order=state_order)
     else:
         from estimator.fmu.build3 import model_description_fmi3
-        xml = model_description_fmi3(guid)
+        xml = model_description_fmi3(guid, state_order=state_order)
     with tempfile.TemporaryDirectory(prefix="vdyn-fmu-") as tmp:
         root = Path(tmp) / "fmu"
         sources = root / "sources"
@@ -161,7 +171,9 @@ def build_fmu(output: str | Path, fmi_version: int = 2) -> Path:
         binaries.mkdir(parents=True)
         for name in (*MODEL_SOURCES, WRAPPERS[fmi_version]):
             shutil.copyfile(SRC / name, sources / name)
-        (sources / "model_guid.h").write_text(f'#define MODEL_GUID "{guid}"\n', encoding="ascii")
+        (sources / "fmu_build.h").write_text(
+            f'#define MODEL_GUID "{guid}"\n'
+            f'#define QC_STATE_ORDER {{{", ".join(map(str, state_order))}}}\n', encoding="ascii")
         (root / "modelDescription.xml").write_text(xml, encoding="utf-8")
         c_files = [sources / n for n in (*MODEL_SOURCES[1:], WRAPPERS[fmi_version])]
         library = binaries / f"{C.MODEL_IDENTIFIER}{fmpy.sharedLibraryExtension}"

@@ -1,14 +1,18 @@
 /* FMI 2.0 Model Exchange wrapper of the quarter car (quarter_car.c). One instance = one corner.
  * No events, no discrete states: the FMU is a pure right-hand side, as the Kalman filter of the
- * paper (section 4) uses it. model_guid.h (MODEL_GUID) is written by estimator/fmu/build.py. */
+ * paper (section 4) uses it. fmu_build.h (MODEL_GUID, QC_STATE_ORDER) is written by
+ * estimator/fmu/build.py. */
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
 #include "fmi2Functions.h"
-#include "model_guid.h"
+#include "fmu_build.h"
 #include "quarter_car.h"
+
+/* the FMU's continuous state k is the model's state ORDER[k] (x_b=0 ... x_g=4) */
+static const int ORDER[QC_NX] = QC_STATE_ORDER;
 
 typedef enum { M_INSTANTIATED, M_INIT, M_EVENT, M_CONTINUOUS, M_TERMINATED } Mode;
 
@@ -265,12 +269,13 @@ fmi2Status fmi2SetTime(fmi2Component c, fmi2Real time) {
 
 fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t nx) {
     Instance *inst = (Instance *)c;
+    size_t k;
     if (nx != QC_NX) {
         logmsg(inst, fmi2Error, "fmi2SetContinuousStates: nx = %u, the model has %d",
                (unsigned)nx, QC_NX);
         return fmi2Error;
     }
-    memcpy(inst->d.x, x, sizeof inst->d.x);
+    for (k = 0; k < QC_NX; k++) inst->d.x[ORDER[k]] = x[k];
     inst->d.dirty = 1;
     return fmi2OK;
 }
@@ -278,8 +283,9 @@ fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t n
 fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real der[], size_t nx) {
     Instance *inst = (Instance *)c;
     if (nx != QC_NX) return fmi2Error;
+    size_t k;
     if (inst->d.dirty) qc_evaluate(&inst->d);
-    memcpy(der, inst->d.der, sizeof inst->d.der);
+    for (k = 0; k < QC_NX; k++) der[k] = inst->d.der[ORDER[k]];
     return fmi2OK;
 }
 
@@ -290,8 +296,9 @@ fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real z[], size_t nz) {
 
 fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t nx) {
     Instance *inst = (Instance *)c;
+    size_t k;
     if (nx != QC_NX) return fmi2Error;
-    memcpy(x, inst->d.x, sizeof inst->d.x);
+    for (k = 0; k < QC_NX; k++) x[k] = inst->d.x[ORDER[k]];
     return fmi2OK;
 }
 

@@ -51,7 +51,7 @@ def test_archive_layout(fmu2: Path) -> None:
     names = set(zipfile.ZipFile(fmu2).namelist())
     assert {"modelDescription.xml", "binaries/linux64/vdyn_quarter_car.so",
             "sources/quarter_car.c", "sources/quarter_car.h", "sources/fmi2_quarter_car.c",
-            "sources/model_guid.h"} <= names
+            "sources/fmu_build.h"} <= names
     md = read_model_description(str(fmu2))
     assert md.fmiVersion == "2.0" and md.coSimulation is None
     assert md.modelExchange.modelIdentifier == C.MODEL_IDENTIFIER
@@ -206,3 +206,24 @@ def test_open_models_gives_one_instance_per_corner(fmu2: Path) -> None:
     finally:
         for m in ms:
             m.close()
+
+
+def test_foreign_state_order_is_mapped(tmp_path: Path) -> None:
+    """A tool may order the states its own way (OpenModelica: alphabetically, x_b x_g x_w xd_b
+    xd_w); vdyn maps them by name through ModelStructure/Derivatives."""
+    from estimator.fmu.build import build_fmu
+
+    order = tuple(C.STATES.index(s) for s in sorted(C.STATES))
+    path = build_fmu(tmp_path / "alpha.fmu", state_order=order)
+    assert validate_fmu(str(path)) == []
+    spec = open_fmu(path)
+    assert spec.perm == order != tuple(range(5))
+    m = FmuModel(spec, VehicleParams(), "FL")
+    try:
+        X = np.random.default_rng(5).normal(size=(11, 5)) * SCALE
+        native = NativeModel(m.params)
+        np.testing.assert_array_equal(m.derivatives(X, 12.0, 0.2), native.derivatives(X, 12.0, 0.2))
+        np.testing.assert_array_equal(m.measurements(X, 12.0, 0.2),
+                                      native.measurements(X, 12.0, 0.2))
+    finally:
+        m.close()
