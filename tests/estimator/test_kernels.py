@@ -1,0 +1,110 @@
+"""The compiled kernels equal the NumPy reference filters (hypothesis, random states/inputs)."""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from estimator.bank import EstimatorBank
+from estimator.params import EstimatorConfig, VehicleParams
+
+CORNERS = [VehicleParams(), VehicleParams(body_mass=230.0, transmission_slope=1.5),
+           VehicleParams(damper_velocity=(-0.6, 0.0, 0.3), damper_force=(-900.0, 0.0, 400.0)),
+           VehicleParams(friction_force=0.0, road_beta=0.3)]
+SCALE_X = np.array([0.02, 0.2, 0.02, 0.5, 0.02])
+SCALE_S = np.array([1e-4, 1e-3, 1e-4, 1e-2, 1e-4])
+SETTINGS = settings(max_examples=60, deadline=None,
+                    suppress_health_check=[HealthCheck.function_scoped_fixture])
+
+
+def random_state(rng):
+    x = rng.normal(size=(4, 5)) * SCALE_X
+    S = np.tril(rng.normal(size=(4, 5, 5)), -1) * 0.3
+    S[:, range(5), range(5)] = rng.uniform(0.5, 1.5, size=(4, 5))
+    S = S * (SCALE_S * 10.0 ** rng.uniform(-1, 1, size=(4, 5)))[:, :, None]
+    return x, S
+
+
+def set_state(banks, x, S, aux):
+    ref, fast = banks
+    for c, f in enumerate(ref._filters):
+        f.x = x[c].copy()
+        if fast.kind == "ekf":
+            f.P = S[c] @ S[c].T
+            f.damper.z_last, f.damper.age, f.damper.rate = aux[c][0], int(aux[c][1]), aux[c][2]
+        else:
+            f.S_x = S[c].copy()
+    fast._compiled.x[:] = x
+    fast._compiled.S[:] = S @ S.transpose(0, 2, 1) if fast.kind == "ekf" else S
+    fast._compiled.aux[:] = aux
+
+
+def internal(bank):
+    if bank.backend == "numba":
+        return bank._compiled.x.copy(), bank._compiled.S.copy()
+    if bank.kind == "ekf":
+        return (np.array([f.x for f in bank._filters]), np.array([f.P for f in bank._filters]))
+    return np.array([f.x for f in bank._filters]), np.array([f.S_x for f in bank._filters])
+
+
+def assert_close(a, b, tol=1e-12):
+    xa, Sa = internal(a)
+    xb, Sb = internal(b)
+    if a.kind == "ekf":
+        sig = np.sqrt(np.maximum(np.diagonal(Sb, axis1=1, axis2=2), 1e-300))
+        assert np.all(np.abs(Sa - Sb) <= tol * sig[:, :, None] * sig[:, None, :])
+    else:
+        sig = np.sqrt(np.sum(Sb**2, axis=2))
+        assert np.all(np.abs(Sa - Sb) <= tol * sig[:, :, None])
+        assert np.all(np.triu(Sa, 1) == 0.0)
+    assert np.all(np.abs(xa - xb) <= tol * np.maximum(np.abs(xb), sig))
+
+
+@pytest.fixture(scope="module", params=["srukf", "srukf_xo", "ekf"])
+def banks(request, compiled_kernels):
+    cfg = EstimatorConfig(kind=request.param, sigma_alpha=0.6)
+    return (EstimatorBank(cfg, CORNERS, backend="numpy"),
+            EstimatorBank(cfg, CORNERS, backend="numba"))
+
+
+@SETTINGS
+@given(seed=st.integers(0, 2**32 - 1), speed=st.floats(0.0, 45.0))
+def test_compiled_step_equals_numpy(banks, seed, speed):
+    rng = np.random.default_rng(seed)
+    x, S = random_state(rng)
+    aux = np.column_stack([rng.normal(scale=0.01, size=4), rng.integers(0, 3, size=4),
+                           rng.normal(scale=0.2, size=4)]).astype(float)
+    set_state(banks, x, S, aux)
+    y = rng.normal(size=(4, 3)) * [2.0, 10.0, 0.01]
+    valid = rng.random((4, 3)) < 0.7
+    xo = rng.normal(scale=0.3, size=4)
+    ref, fast = banks
+    for _ in range(3):
+        a = fast.step(y, valid, speed, xo)
+        b = ref.step(y, valid, speed, xo)
+        np.testing.assert_array_equal(a.reset, b.reset)
+        np.testing.assert_array_equal(a.converged, b.converged)
+        np.testing.assert_allclose(a.nis, b.nis, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(a.tire_force, b.tire_force, rtol=1e-12)
+        np.testing.assert_allclose(a.std, b.std, rtol=1e-12)
+        assert_close(fast, ref)
+        y = y + rng.normal(size=(4, 3)) * [0.5, 2.0, 0.001]
+
+
+@SETTINGS
+@given(seed=st.integers(0, 2**32 - 1))
+def test_factor_stays_lower_triangular_and_finite(banks, seed):
+    ref, fast = banks
+    rng = np.random.default_rng(seed)
+    fast.reset()
+    for _ in range(20):
+        y = rng.normal(size=(4, 3)) * rng.choice([0.1, 1.0, 30.0]) * [1.0, 5.0, 0.003]
+        valid = rng.random((4, 3)) < 0.8
+        out = fast.step(y, valid, float(rng.uniform(0, 40)), rng.normal(size=4))
+        assert all(np.all(np.isfinite(a)) for a in (out.x, out.std, out.tire_force, out.nis))
+        S = fast._compiled.S
+        assert np.all(np.isfinite(S))
+        if fast.kind != "ekf":
+            assert np.all(np.triu(S, 1) == 0.0) and np.all(np.diagonal(S, axis1=1, axis2=2) > 0)
+        else:
+            assert np.all(np.linalg.eigvalsh(S) > 0)
