@@ -1,0 +1,224 @@
+"""Reading and writing CAN logs for ``vdyn replay``: any format python-can reads, fast paths for
+the text formats, one clock for input and output.
+
+Reading: :func:`read_log` yields :class:`can.Message` in file order. ``.log`` (candump -L) has a
+fast parser (3-4x python-can's :class:`~can.CanutilsLogReader`, same messages); every other
+suffix goes through :class:`can.LogReader` (``.asc .blf .csv .trc .mf4``...). Times are as
+``can.LogReader`` gives them: ASC relative to its start (python-can's default), BLF/CSV/LOG as
+stored.
+
+Writing: :func:`open_writer` picks the format from the suffix. ``.log`` and ``.asc`` have own
+writers: the ``.log`` one is byte-identical to python-can's and faster; the ``.asc`` one writes
+times as they are (python-can's ASCWriter shifts them to its first frame and stamps the
+wall-clock date, so a replay would neither be bit-identical nor on the input's clock).
+Everything else uses :class:`can.Logger`. Reading the input and the output back with
+``can.LogReader`` gives the same clock.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Protocol
+
+import can
+
+from gateway.codec import fast_message
+from vdyn.errors import LogFormatError
+
+READ_SUFFIXES = (".asc", ".blf", ".csv", ".db", ".log", ".mf4", ".trc")
+WRITE_SUFFIXES = (".asc", ".blf", ".csv", ".db", ".log", ".mf4", ".trc", ".txt")
+_CAN_ERR_FLAG = 0x20000000
+
+
+class Writer(Protocol):
+    def on_message_received(self, msg: can.Message) -> None: ...
+    def stop(self) -> None: ...
+
+
+def _suffix(path: Path) -> str:
+    suffixes = [s.lower() for s in path.suffixes]
+    if suffixes and suffixes[-1] == ".gz" and len(suffixes) > 1:
+        return suffixes[-2]
+    return suffixes[-1] if suffixes else ""
+
+
+# --- reading ----------------------------------------------------------------------------------
+
+def _candump_line(line: str) -> can.Message | None:
+    """One candump -L line, as python-can's CanutilsLogReader reads it (None: not a frame)."""
+    parts = line.split()
+    if len(parts) < 3 or not parts[0].startswith("("):
+        return None
+    ts, channel, frame = parts[0], parts[1], parts[2]
+    timestamp = float(ts[1:-1])
+    can_id_str, data = frame.split("#", 1)
+    can_id = int(can_id_str, 16)
+    if data[:1] == "#" or data[:1] in ("R", "r") or can_id & _CAN_ERR_FLAG:
+        return None  # FD, remote, error: the general parser handles them
+    msg = fast_message(timestamp, can_id & 0x1FFFFFFF, bytearray.fromhex(data),
+                       len(can_id_str) > 3)
+    msg.channel = int(channel) if channel.isdigit() else channel
+    msg.is_rx = not (len(parts) > 3 and parts[3] == "T")
+    return msg
+
+
+def _read_candump(path: Path) -> Iterator[can.Message]:
+    with path.open("r", encoding="ascii", errors="strict") as f:
+        for lineno, line in enumerate(f, 1):
+            if not line.strip():
+                continue
+            try:
+                msg = _candump_line(line)
+            except ValueError as err:
+                raise LogFormatError(f"{path}:{lineno}: not a candump -L line: "
+                                     f"{line.strip()[:60]!r}") from err
+            if msg is None:  # rare frame kinds: python-can's own line parser
+                msg = _general_candump(path, line, lineno)
+            yield msg
+
+
+def _general_candump(path: Path, line: str, lineno: int) -> can.Message:
+    import io
+
+    reader = can.CanutilsLogReader(io.StringIO(line))
+    try:
+        return next(iter(reader))
+    except (StopIteration, ValueError) as err:
+        raise LogFormatError(f"{path}:{lineno}: not a candump -L line: "
+                             f"{line.strip()[:60]!r}") from err
+
+
+def read_log(path: str | Path) -> Iterator[can.Message]:
+    """The frames of a CAN log, in file order; :class:`LogFormatError` (naming the file) when it
+    is missing, of an unknown kind, or not a CAN log python-can can read."""
+    path = Path(path)
+    if not path.is_file():
+        raise LogFormatError(f"{path}: no such log file")
+    suffix = _suffix(path)
+    if suffix not in READ_SUFFIXES:
+        raise LogFormatError(f"{path}: unknown log format \"{suffix}\" (python-can reads "
+                             f"{', '.join(READ_SUFFIXES)})")
+    if suffix == ".log" and path.suffix.lower() == ".log":
+        return _checked(path, _read_candump(path))
+    try:
+        reader = can.LogReader(str(path))
+    except Exception as err:  # python-can raises many kinds for a bad file
+        raise LogFormatError(f"{path}: not a CAN log python-can can read: {err}") from err
+    return _checked(path, iter(reader))
+
+
+def _checked(path: Path, frames: Iterator[can.Message]) -> Iterator[can.Message]:
+    """Wrap reader errors into LogFormatError; a file without a single frame is not a log."""
+    n = 0
+    try:
+        for msg in frames:
+            n += 1
+            yield msg
+    except LogFormatError:
+        raise
+    except UnicodeDecodeError as err:
+        raise LogFormatError(f"{path}: not a CAN log (binary data in a text format)") from err
+    except Exception as err:
+        raise LogFormatError(f"{path}: not a CAN log python-can can read (after {n} frames): "
+                             f"{type(err).__name__}: {err}") from err
+    if n == 0:
+        raise LogFormatError(f"{path}: not a CAN log: no CAN frame in it")
+
+
+# --- writing ----------------------------------------------------------------------------------
+
+class CandumpWriter:
+    """candump -L text, byte-identical to python-can's CanutilsLogWriter for data frames."""
+
+    def __init__(self, path: Path, channel: str = "vcan0") -> None:
+        self.file = path.open("w", encoding="ascii", newline="\n")
+        self.channel = channel
+        self.last = None
+        self._buf: list[str] = []
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if self.last is None:
+            self.last = msg.timestamp or 0.0
+        t = msg.timestamp if msg.timestamp >= self.last else self.last
+        if (msg.is_error_frame or msg.is_remote_frame or msg.is_fd
+                or not isinstance(msg.channel, str | None)):
+            self._flush()
+            w = can.CanutilsLogWriter(self.file, channel=self.channel)
+            w.last_timestamp = self.last
+            w.on_message_received(msg)
+            return
+        channel = msg.channel if msg.channel is not None else self.channel
+        if channel.isdigit():
+            channel = f"can{channel}"
+        ident = f"{msg.arbitration_id:08X}" if msg.is_extended_id else f"{msg.arbitration_id:03X}"
+        self._buf.append(f"({t:f}) {channel} {ident}#{msg.data.hex().upper()}"
+                         f"{' R' if msg.is_rx else ' T'}\n")
+        if len(self._buf) >= 4096:
+            self._flush()
+
+    def _flush(self) -> None:
+        self.file.write("".join(self._buf))
+        self._buf.clear()
+
+    def stop(self) -> None:
+        self._flush()
+        self.file.close()
+
+
+class AscWriter:
+    """Vector ASC text with the frames' own times (``timestamps absolute``) and a fixed date, so
+    ``can.LogReader`` reads back the clock that was written and two runs are bit-identical."""
+
+    DATE = "Thu Jan 1 00:00:00.000 1970"
+
+    def __init__(self, path: Path) -> None:
+        self.file = path.open("w", encoding="ascii", newline="\n")
+        self.file.write(f"date {self.DATE}\nbase hex  timestamps absolute\n"
+                        f"internal events logged\n// version 9.0.0\n"
+                        f"Begin Triggerblock {self.DATE}\n{0.0: 9.6f} Start of measurement\n")
+        self._buf: list[str] = []
+
+    def on_message_received(self, msg: can.Message) -> None:
+        ch = (msg.channel + 1) if isinstance(msg.channel, int) else 1
+        if msg.is_error_frame:
+            line = f"{ch}  ErrorFrame"
+        else:
+            ident = f"{msg.arbitration_id:X}" + ("x" if msg.is_extended_id else "")
+            kind = (f"r {msg.dlc:x}" if msg.is_remote_frame
+                    else f"d {msg.dlc:x} {msg.data.hex(' ').upper()}")
+            line = f"{ch}  {ident:<15} {'Rx' if msg.is_rx else 'Tx':<4} {kind}"
+        self._buf.append(f"{msg.timestamp: 9.6f} {line}\n")
+        if len(self._buf) >= 4096:
+            self.file.write("".join(self._buf))
+            self._buf.clear()
+
+    def stop(self) -> None:
+        self.file.write("".join(self._buf))
+        self.file.write("End TriggerBlock\n")
+        self.file.close()
+
+
+def open_writer(path: str | Path) -> Writer:
+    """A writer for the format of ``path``'s suffix; LogFormatError for an unknown one."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in WRITE_SUFFIXES:
+        raise LogFormatError(f"{path}: unknown output format \"{suffix}\" (use one of "
+                             f"{', '.join(WRITE_SUFFIXES)})")
+    if not path.parent.is_dir():
+        raise LogFormatError(f"{path}: the folder {path.parent} does not exist")
+    try:
+        if suffix == ".log":
+            return CandumpWriter(path)
+        if suffix == ".asc":
+            return AscWriter(path)
+        return can.Logger(str(path))
+    except OSError as err:
+        raise LogFormatError(f"{path}: cannot write: {err.strerror}") from err
+    except Exception as err:  # e.g. .mf4 without asammdf
+        raise LogFormatError(f"{path}: cannot write this format: {err}") from err
+
+
+__all__ = ["read_log", "open_writer", "CandumpWriter", "AscWriter", "READ_SUFFIXES",
+           "WRITE_SUFFIXES"]

@@ -1,0 +1,154 @@
+"""``vdyn replay INPUT -o OUTPUT [--config FILE] [--all]``: the frame processor over a log.
+
+The same :class:`~gateway.processor.FrameProcessor` as the live service, fed from a file in
+chunks, as fast as it goes. ``now`` is the newest frame's time and the latency 0, so the output
+depends on nothing but the log and the configuration: two runs are bit-identical. At the end the
+open cycle is processed (:meth:`FrameProcessor.flush`). Output frames carry their cycle's
+BODY_IMU time on the input's clock; ``--all`` interleaves the input frames by time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+
+from gateway.logio import open_writer, read_log
+from gateway.processor import FrameProcessor
+from vdyn.config import Config, load_config
+
+CHUNK = 2048  # frames per process() call (the result does not depend on it)
+
+
+@dataclass
+class ReplaySummary:
+    """What a replay did: the processor's counters plus the log span (s) and wall time (s)."""
+
+    stats: dict
+    log_span: float
+    wall: float
+
+    def lines(self) -> list[str]:
+        s = self.stats
+        rej = ", ".join(f"{k} {v}" for k, v in s["rejected"].items()) or "none"
+        speed = self.log_span / self.wall if self.wall > 0 else float("inf")
+        return [f"cycles {s['cycles']} ({s['cycles_without_imu']} without BODY_IMU), "
+                f"frames in {s['frames_in']}, out {s['frames_out']}",
+                f"rejected {s['rejected_total']}: {rej}",
+                f"filter resets {s['resets']} (+{s['gap_resets']} after silences), "
+                f"superseded {s['superseded']}, ignored {s['ignored']}",
+                f"{self.log_span:.1f} s of log in {self.wall:.2f} s ({speed:.0f}x real time)"]
+
+
+def _chunks(frames: Iterable[can.Message], size: int) -> Iterator[list[can.Message]]:
+    chunk: list[can.Message] = []
+    for msg in frames:
+        chunk.append(msg)
+        if len(chunk) >= size:
+            yield chunk
+            chunk = []
+    if chunk:
+        yield chunk
+
+
+def replay(input_path: str | Path, output_path: str | Path, config: Config,
+           copy_input: bool = False, backend: str | None = None,
+           progress: Callable[[float, int], None] | None = None) -> ReplaySummary:
+    """Replay ``input_path`` through the processor into ``output_path`` (format by suffix)."""
+    frames = read_log(input_path)
+    first = next(frames)  # raises LogFormatError for an empty/non-CAN file before writing
+    proc = FrameProcessor(config, backend=backend)
+    proc.warm_up()
+    writer = open_writer(output_path)
+    t_start = first.timestamp
+    t_last = t_start
+    wall0 = time.perf_counter()
+    pending: list[can.Message] = []  # input frames not yet written (--all)
+    try:
+        for chunk in _chunks(_prepend(first, frames), CHUNK):
+            t_last = chunk[-1].timestamp if chunk[-1].timestamp > t_last else t_last
+            results = proc.process(chunk, t_last)
+            if copy_input:
+                pending.extend(chunk)
+                pending = _write_merged(writer, pending, results)
+            else:
+                for r in results:
+                    for m in r.frames:
+                        writer.on_message_received(m)
+            if progress is not None:
+                progress(t_last - t_start, proc.stats["cycles"])
+        results = proc.flush()
+        if copy_input:
+            _write_merged(writer, pending, results, final=True)
+        else:
+            for r in results:
+                for m in r.frames:
+                    writer.on_message_received(m)
+    finally:
+        writer.stop()
+    return ReplaySummary(proc.stats, t_last - t_start, time.perf_counter() - wall0)
+
+
+def _prepend(first: can.Message, rest: Iterator[can.Message]) -> Iterator[can.Message]:
+    yield first
+    yield from rest
+
+
+def _write_merged(writer, pending: list[can.Message], results, final: bool = False
+                  ) -> list[can.Message]:
+    """Write the input frames up to each cycle's time, then its frames; keep the rest."""
+    k = 0
+    for r in results:
+        while k < len(pending) and pending[k].timestamp <= r.t:
+            writer.on_message_received(pending[k])
+            k += 1
+        for m in r.frames:
+            writer.on_message_received(m)
+    if final:
+        for m in pending[k:]:
+            writer.on_message_received(m)
+        return []
+    return pending[k:]
+
+
+def _progress_printer() -> Callable[[float, int], None]:
+    last = [time.monotonic()]
+
+    def show(log_time: float, cycles: int) -> None:
+        now = time.monotonic()
+        if now - last[0] >= 1.0:
+            last[0] = now
+            print(f"vdyn replay: {log_time:8.1f} s of log, {cycles} cycles", file=sys.stderr,
+                  flush=True)
+
+    return show
+
+
+def run(args: argparse.Namespace) -> int:
+    config = load_config(args.config)
+    summary = replay(args.input, args.output, config, copy_input=args.all,
+                     backend=args.backend, progress=_progress_printer())
+    print(f"vdyn replay: {args.input} -> {args.output}")
+    for line in summary.lines():
+        print(f"  {line}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("replay", help="process a CAN log as the gateway would, as fast as it goes")
+    p.add_argument("input", help="CAN log (.asc .blf .log .csv .trc, .mf4 with asammdf)")
+    p.add_argument("-o", "--output", required=True,
+                   help="log of the frames vdyn sends; format from the suffix")
+    p.add_argument("--config", default=None, help="TOML configuration (default: built-in)")
+    p.add_argument("--all", action="store_true", help="also copy the input frames")
+    p.add_argument("--backend", choices=("numba", "numpy"), default=None,
+                   help="estimator bank backend (default: numba when available)")
+    p.set_defaults(func=run)
+
+
+__all__ = ["replay", "ReplaySummary", "register", "run"]
