@@ -4,8 +4,10 @@ A corner is reset to its safe state (x = 0 static equilibrium, S_x = sqrt(P_ini)
 
 1. an input is not finite (a valid measurement, the speed or the obstacle velocity): cause
    ``CAUSE_INPUT``; the step is skipped;
-2. the step produced a non-finite state/factor/NIS or a non-positive-definite factor (a failed
-   Cholesky downdate, a non-positive diagonal): ``CAUSE_NUMERIC``;
+2. the step produced a non-finite state/factor/NIS, a state beyond ``STATE_LIMIT`` (no
+   suspension moves 1 km or 1 km/s: the filter has diverged, and the outputs would overflow), or
+   a non-positive-definite factor (a failed Cholesky downdate, a non-positive diagonal):
+   ``CAUSE_NUMERIC``;
 3. the normalised innovation squared exceeded the chi-square gate of probability
    ``nis_gate_probability`` (dof = number of measurements used) in ``nis_reset_steps``
    consecutive updates: ``CAUSE_NIS``. Steps without a measurement neither count nor clear.
@@ -35,6 +37,7 @@ CAUSE_NIS = 3
 CAUSE_NAMES = ("none", "input", "numeric", "nis")
 
 CONVERGE_TIME = 0.5  # s without a reset until an estimate counts as converged
+STATE_LIMIT = 1e3  # |x_i| beyond this (m, m/s) is divergence
 
 
 def nis_gates(probability: float) -> np.ndarray:
@@ -55,8 +58,9 @@ def finite_inputs(y: np.ndarray, valid: np.ndarray, v: float, xd_o: float) -> bo
 
 
 def factor_healthy(x: np.ndarray, S: np.ndarray, nis: float) -> bool:
-    """Finite state, finite NIS, finite lower factor with a positive diagonal (i.e. PD)."""
-    return bool(np.all(np.isfinite(x)) and np.all(np.isfinite(S)) and math.isfinite(nis)
+    """Bounded finite state, finite NIS, finite lower factor with a positive diagonal (PD)."""
+    return bool(np.all(np.abs(x) < STATE_LIMIT) and np.all(np.abs(S) < STATE_LIMIT)
+                and math.isfinite(nis)
                 and np.all(np.diagonal(S) > 0.0))
 
 
@@ -114,4 +118,4 @@ class Health:
 
 __all__ = ["Health", "nis_gates", "converge_steps", "finite_inputs", "factor_healthy",
            "CAUSE_NONE", "CAUSE_INPUT", "CAUSE_NUMERIC", "CAUSE_NIS", "CAUSE_NAMES",
-           "CONVERGE_TIME"]
+           "CONVERGE_TIME", "STATE_LIMIT"]

@@ -328,9 +328,10 @@ def _inputs_finite(y, valid, v, xdo):
 
 
 @njit(cache=True)
-def _finite(a):
+def _bounded(a):
+    """Finite and within health.STATE_LIMIT (health.factor_healthy)."""
     for e in a.flat:
-        if not math.isfinite(e):
+        if not abs(e) < hl.STATE_LIMIT:
             return False
     return True
 
@@ -581,11 +582,12 @@ def bank_step(ekf, x, S, aux, H, y, valid, v, xdo, M, C, I, work,
                 nis, dof, ok = _ekf_corner(x[c], S[c], aux[c], y[c], valid[c], v, xdo[c], M[c],
                                            C, I, work)
                 Lp = work[400:425].reshape((NX, NX))
-                ok = ok and _finite(x[c]) and math.isfinite(nis) and _chol(S[c], NX, Lp)
+                ok = (ok and _bounded(x[c]) and math.isfinite(nis) and _chol(S[c], NX, Lp)
+                      and _bounded(Lp))
             else:
                 nis, dof, ok = _srukf_corner(x[c], S[c], y[c], valid[c], v, xdo[c], M[c], C, I,
                                              work)
-                ok = ok and _finite(x[c]) and _finite(S[c]) and math.isfinite(nis)
+                ok = ok and _bounded(x[c]) and _bounded(S[c]) and math.isfinite(nis)
                 for j in range(NX):
                     ok = ok and S[c, j, j] > 0.0
             cause = _judge(H, c, ok, nis, dof, C, I)

@@ -1,0 +1,156 @@
+"""The four-corner bank: the interface, both backends alike, corner independence."""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from estimator import quarter_car as qc
+from estimator.bank import EstimatorBank
+from estimator.model import NativeModel
+from estimator.params import EstimatorConfig, VehicleParams
+from estimator.srukf import SRUKF
+from vdyn.errors import EstimatorError
+
+KINDS = ("srukf", "srukf_xo", "ekf")
+BACKENDS = ("numpy", "numba")
+
+
+def drive(bank, Y, R, n, fault=None):
+    """Step the bank n samples with the same corner data at all corners (R feeds xd_o);
+    ``fault(k, y, valid)`` may corrupt the inputs. Returns the list of outputs."""
+    outs = []
+    for k in range(n):
+        y = np.tile(Y[k], (4, 1))
+        valid = np.ones((4, 3), bool)
+        if fault is not None:
+            fault(k, y, valid)
+        outs.append(bank.step(y, valid, 20.0, np.full(4, R[k])))
+    return outs
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_interface(kind, backend, corner_run, compiled_kernels):
+    _, Y, _, R = corner_run
+    bank = EstimatorBank(EstimatorConfig(kind=kind), [VehicleParams()] * 4, backend=backend)
+    bank.warm_up()
+    out = drive(bank, Y, R, 3)[-1]
+    assert out.x.shape == (4, 5) and out.std.shape == (4, 5)
+    for a in (out.body_vel, out.wheel_vel, out.tire_force, out.reset, out.nis, out.converged):
+        assert a.shape == (4,)
+    np.testing.assert_array_equal(out.body_vel, out.x[:, qc.XD_B])
+    np.testing.assert_array_equal(out.wheel_vel, out.x[:, qc.XD_W])
+    assert out.reset.dtype == bool and out.converged.dtype == bool
+    assert not out.reset.any() and not out.converged.any()  # 3 samples: not yet converged
+    assert np.all(out.tire_force > 0) and np.all(out.std > 0)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_backends_agree_over_a_run(kind, corner_run, compiled_kernels):
+    _, Y, _, R = corner_run
+    corners = [VehicleParams(), VehicleParams(wheel_mass=50.0), VehicleParams(road_beta=0.2),
+               VehicleParams(transmission_slope=0.0)]
+    a = drive(EstimatorBank(EstimatorConfig(kind=kind), corners, "numpy"), Y, R, 200)
+    b = drive(EstimatorBank(EstimatorConfig(kind=kind), corners, "numba"), Y, R, 200)
+    for oa, ob in zip(a, b):
+        np.testing.assert_allclose(oa.x, ob.x, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(oa.tire_force, ob.tire_force, rtol=1e-12)
+        np.testing.assert_array_equal(oa.converged, ob.converged)
+    assert b[-1].converged.all()  # 200 samples = 0.8 s
+
+
+def test_kind_srukf_ignores_the_obstacle_input(corner_run):
+    _, Y, _, R = corner_run
+    plain = EstimatorBank(EstimatorConfig(kind="srukf"), [VehicleParams()] * 4, "numpy")
+    xo = EstimatorBank(EstimatorConfig(kind="srukf_xo"), [VehicleParams()] * 4, "numpy")
+    ref = SRUKF(NativeModel(VehicleParams()), EstimatorConfig())
+    for k in range(30):
+        a = plain.step(np.tile(Y[k], (4, 1)), np.ones((4, 3), bool), 20.0, np.full(4, np.nan))
+        b = xo.step(np.tile(Y[k], (4, 1)), np.ones((4, 3), bool), 20.0, np.full(4, R[k]))
+        ref.step(Y[k], np.ones(3, bool), 20.0, 0.0)
+        assert not a.reset.any()  # an unused obstacle input may be NaN
+    np.testing.assert_array_equal(a.x[0], ref.x)
+    assert np.max(np.abs(a.x - b.x)) > 1e-4
+
+
+def test_per_corner_parameters(corner_run):
+    _, Y, _, R = corner_run
+    corners = [VehicleParams(body_mass=150.0 + 40 * c) for c in range(4)]
+    bank = EstimatorBank(EstimatorConfig(), corners, "numpy")
+    refs = [SRUKF(NativeModel(p), EstimatorConfig()) for p in corners]
+    for k in range(20):
+        out = bank.step(np.tile(Y[k], (4, 1)), np.ones((4, 3), bool), 20.0, np.zeros(4))
+        for r in refs:
+            r.step(Y[k], np.ones(3, bool), 20.0, 0.0)
+    for c in range(4):
+        np.testing.assert_array_equal(out.x[c], refs[c].x)
+        assert out.tire_force[c] == pytest.approx(float(qc.tire_force(refs[c].x, 20, 0, corners[c])))
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_fault_in_one_corner_leaves_the_others_bit_identical(kind, backend, corner_run,
+                                                               compiled_kernels):
+    _, Y, _, R = corner_run
+    cfg = EstimatorConfig(kind=kind)
+
+    def fault(k, y, valid):
+        if k in (10, 11, 30):
+            y[2, 1] = np.nan  # corner RL: a NaN wheel acceleration
+        if 40 <= k < 45:
+            valid[2] = False  # then nothing at all
+
+    clean = drive(EstimatorBank(cfg, [VehicleParams()] * 4, backend), Y, R, 60)
+    dirty = drive(EstimatorBank(cfg, [VehicleParams()] * 4, backend), Y, R, 60, fault)
+    for k, (a, b) in enumerate(zip(clean, dirty)):
+        for c in (0, 1, 3):
+            for f in ("x", "std", "tire_force", "nis", "reset", "converged"):
+                assert np.array_equal(getattr(a, f)[c], getattr(b, f)[c]), (k, c, f)
+    assert [k for k, o in enumerate(dirty) if o.reset[2]] == [10, 11, 30]
+
+
+def test_models_force_the_numpy_path_and_ekf_refuses_them():
+    models = [NativeModel(VehicleParams()) for _ in range(4)]
+    bank = EstimatorBank(EstimatorConfig(), [VehicleParams()] * 4, "numba", models=models)
+    assert bank.backend == "numpy"
+    with pytest.raises(EstimatorError, match="ekf"):
+        EstimatorBank(EstimatorConfig(kind="ekf"), [VehicleParams()] * 4, models=models)
+    with pytest.raises(EstimatorError, match="backend"):
+        EstimatorBank(EstimatorConfig(), [VehicleParams()] * 4, backend="cuda")
+    with pytest.raises(EstimatorError, match="4 corners"):
+        EstimatorBank(EstimatorConfig(), [VehicleParams()] * 3)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_reset_one_corner(backend, corner_run, compiled_kernels):
+    _, Y, _, R = corner_run
+    bank = EstimatorBank(EstimatorConfig(), [VehicleParams()] * 4, backend)
+    drive(bank, Y, R, 150)
+    bank.reset(1)
+    out = bank.step(np.zeros((4, 3)), np.zeros((4, 3), bool), 20.0, np.zeros(4))
+    fresh = EstimatorBank(EstimatorConfig(), [VehicleParams()] * 4, backend)
+    first = fresh.step(np.zeros((4, 3)), np.zeros((4, 3), bool), 20.0, np.zeros(4))
+    np.testing.assert_array_equal(out.converged, [True, False, True, True])
+    np.testing.assert_array_equal(out.x[1], first.x[1])
+    np.testing.assert_array_equal(out.std[1], first.std[1])
+    assert not np.array_equal(out.x[0], first.x[0])
+
+
+finite_or_not = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
+                          st.floats(-1e3, 1e3), st.just(0.0))
+
+
+@settings(max_examples=40, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(y=arrays(np.float64, (6, 4, 3), elements=finite_or_not),
+       valid=arrays(np.bool_, (6, 4, 3)), speed=finite_or_not,
+       xo=arrays(np.float64, (4,), elements=finite_or_not), kind=st.sampled_from(KINDS))
+def test_no_nan_ever_leaves(y, valid, speed, xo, kind, compiled_kernels):
+    bank = EstimatorBank(EstimatorConfig(kind=kind), [VehicleParams()] * 4, "numba")
+    for k in range(6):
+        out = bank.step(y[k], valid[k], speed, xo)
+        for a in (out.x, out.std, out.body_vel, out.wheel_vel, out.tire_force, out.nis):
+            assert np.all(np.isfinite(a))
+        assert np.all(out.tire_force >= 0)

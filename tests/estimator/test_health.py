@@ -1,0 +1,132 @@
+"""Numerical health: resets on bad inputs, broken factors and persistent NIS failures; none on a
+legitimate curb strike; the converged flag."""
+
+import numpy as np
+import pytest
+
+from estimator import health as hl
+from estimator import quarter_car as qc
+from estimator.bank import EstimatorBank
+from estimator.params import EstimatorConfig, VehicleParams
+
+KINDS = ("srukf", "ekf")
+BACKENDS = ("numpy", "numba")
+P = VehicleParams()
+
+
+def bank_for(kind, backend, **cfg):
+    return EstimatorBank(EstimatorConfig(kind=kind, **cfg), [P] * 4, backend)
+
+
+def quiet_step(bank, y=None, valid=None, speed=15.0):
+    y = np.zeros((4, 3)) if y is None else y
+    valid = np.ones((4, 3), bool) if valid is None else valid
+    return bank.step(y, valid, speed, np.zeros(4))
+
+
+def test_gates_are_chi_square_quantiles():
+    g = hl.nis_gates(0.9999)
+    assert g[0] == np.inf
+    np.testing.assert_allclose(g[1:], [15.137, 18.421, 21.108], rtol=1e-4)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_nan_inputs_reset(kind, backend, compiled_kernels):
+    bank = bank_for(kind, backend)
+    for _ in range(5):
+        quiet_step(bank)
+    y = np.zeros((4, 3))
+    y[0, 2] = np.nan
+    y[1, 0] = np.inf
+    valid = np.ones((4, 3), bool)
+    y[3, 1] = np.nan
+    valid[3, 1] = False  # a NaN in an unused slot is no fault
+    out = quiet_step(bank, y, valid)
+    np.testing.assert_array_equal(out.reset, [True, True, False, False])
+    np.testing.assert_array_equal(bank.health.last_cause[:2], [hl.CAUSE_INPUT] * 2)
+    np.testing.assert_array_equal(out.x[:2], 0.0)
+    out = quiet_step(bank, speed=np.nan)
+    assert out.reset.all() and np.all(np.isfinite(out.x))
+    np.testing.assert_array_equal(bank.health.reset_counts, [2, 2, 1, 1])
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_broken_factor_resets(kind, backend, compiled_kernels):
+    bank = bank_for(kind, backend)
+    quiet_step(bank)
+    if backend == "numba":
+        S = bank._compiled.S
+    if kind == "ekf":  # an indefinite covariance
+        bad = -np.eye(5) * 1e-4
+    else:  # a factor gone NaN
+        bad = np.full((5, 5), np.nan)
+    if backend == "numba":
+        S[1] = bad
+    elif kind == "ekf":
+        bank._filters[1].P = bad
+    else:
+        bank._filters[1].S_x = bad
+    out = quiet_step(bank)
+    np.testing.assert_array_equal(out.reset, [False, True, False, False])
+    assert bank.health.last_cause[1] == hl.CAUSE_NUMERIC
+    assert np.all(np.isfinite(out.std)) and np.all(out.std[1] > 0)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_persistent_innovation_resets_after_nis_reset_steps(kind, backend, compiled_kernels):
+    bank = bank_for(kind, backend, nis_reset_steps=20)
+    y = np.zeros((4, 3))
+    y[2, 2] = 0.3  # RL reports a damper deflection of 30 cm, forever
+    resets = [k for k in range(70) if quiet_step(bank, y).reset[2]]
+    assert resets == [19, 39, 59]
+    assert bank.health.last_cause[2] == hl.CAUSE_NIS
+    assert bank.health.reset_counts[[0, 1, 3]].sum() == 0
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_steps_without_measurements_neither_count_nor_clear(backend, compiled_kernels):
+    bank = bank_for("srukf", backend, nis_reset_steps=10)
+    y = np.zeros((4, 3))
+    y[:, 2] = 0.3
+    nothing = np.zeros((4, 3), bool)
+    for _ in range(9):
+        assert not quiet_step(bank, y).reset.any()
+    for _ in range(5):
+        assert not quiet_step(bank, y, nothing).reset.any()
+    assert quiet_step(bank, y).reset.all()
+
+
+@pytest.mark.parametrize("kind", ("srukf", "ekf", "srukf_xo"))
+def test_a_curb_strike_is_no_reason_to_reset(kind, compiled_kernels):
+    """A 12 cm curb hit at 10 m/s (the road rises within 12 ms): large innovations for some
+    tens of milliseconds, then the filter re-locks; the gate must not fire."""
+    rng = np.random.default_rng(4)
+    bank = bank_for(kind, "numba")
+    x = np.zeros(5)
+    worst = 0.0
+    for k in range(600):
+        xo = 10.0 if 250 <= k < 252.5 else 0.0
+        x = qc.rk4_step(x, 10.0, xo, P, 0.004, substeps=8)
+        y = qc.measurements(x, 10.0, xo, P) + rng.normal(size=3) * [0.3, 0.2, 1e-4]
+        out = bank.step(np.tile(y, (4, 1)), np.ones((4, 3), bool), 10.0, np.full(4, xo))
+        assert not out.reset.any(), k
+        worst = max(worst, out.nis[0])
+    if kind != "srukf_xo":
+        assert worst > 1000  # it was a hard hit
+        assert bank.health.fail_count.max() == 0  # and it is over
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_converged_after_converge_time(backend, compiled_kernels):
+    bank = bank_for("srukf", backend)
+    n = hl.converge_steps(bank.config)
+    assert n == 125
+    flags = [quiet_step(bank).converged.all() for _ in range(n + 1)]
+    assert not any(flags[:n - 1]) and flags[n - 1] and flags[n]
+    y = np.zeros((4, 3))
+    y[0, 0] = np.nan
+    out = quiet_step(bank, y)
+    np.testing.assert_array_equal(out.converged, [False, True, True, True])
