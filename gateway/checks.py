@@ -10,9 +10,10 @@ Per frame, in this order (the first failure decides the :class:`FrameStatus`):
    ``OK``/``OK_SOME_LOST``; a larger step is ``WRONG_SEQUENCE`` and the next frame must
    continue from it; the first frame (at start or after a timeout) is ``INITIAL``: its counter
    is latched, its data not used;
-5. hysteresis (opendbc ``MessageState``/``MAX_BAD_COUNTER``): each bad frame adds one, each
-   good one removes one; while the count is ``max_bad_frames`` or more the message is unhealthy
-   and even good frames are ``UNHEALTHY``, so a flapping sender does not flap the estimate;
+5. hysteresis (after opendbc's ``MessageState``/``MAX_BAD_COUNTER``): each bad frame adds one
+   (up to ``max_bad_frames``), each good one removes one; reaching ``max_bad_frames`` makes the
+   message unhealthy, and it stays so (good frames are ``UNHEALTHY``, not used) until the count
+   is back at 0, so a flapping sender does not flap the estimate;
 6. per signal (:class:`SignalStatus`): plausibility range (the DBC minimum/maximum) and stuck-at
    (``stuck_frames`` identical raw values of a sensor that should move: the accelerometers and
    the damper potentiometer; rates, speed and obstacle velocity may legitimately hold).
@@ -88,7 +89,7 @@ class MessageChecker:
     """
 
     __slots__ = ("layout", "frame_id", "length", "extended", "timeout", "max_delta",
-                 "max_bad", "stuck_frames", "counts", "last_counter", "bad", "last_seen",
+                 "max_bad", "stuck_frames", "counts", "last_counter", "bad", "unhealthy", "last_seen",
                  "last_used", "values", "signal_ok", "_decode", "_ranges", "_moving",
                  "_last_raw", "_same")
 
@@ -110,6 +111,7 @@ class MessageChecker:
         n = len(layout.signals)
         self.last_counter: int | None = None
         self.bad = 0
+        self.unhealthy = False
         self.last_seen = float("-inf")
         self.last_used = float("-inf")
         self.values: tuple[float, ...] = (0.0,) * n
@@ -127,7 +129,7 @@ class MessageChecker:
 
     @property
     def healthy(self) -> bool:
-        return self.bad < self.max_bad
+        return not self.unhealthy
 
     def _frame_status(self, msg: can.Message, t: float) -> FrameStatus:
         if (msg.is_remote_frame or msg.is_error_frame or msg.is_fd
@@ -161,11 +163,16 @@ class MessageChecker:
         if status is not FrameStatus.WRONG_FORMAT and status is not FrameStatus.WRONG_DLC:
             self.last_seen = t
         if status in _BAD:
-            self.bad = min(self.bad + 1, 2 * self.max_bad)
+            self.bad = min(self.bad + 1, self.max_bad)
+            if self.bad >= self.max_bad:
+                self.unhealthy = True
         elif status in _USED:
             self.bad = max(self.bad - 1, 0)
-            if self.bad >= self.max_bad:
-                status = FrameStatus.UNHEALTHY
+            if self.unhealthy:
+                if self.bad > 0:
+                    status = FrameStatus.UNHEALTHY
+                else:
+                    self.unhealthy = False
         if status not in _USED:
             self.counts[FRAME_CAUSE[status]] += 1
             return status

@@ -283,7 +283,7 @@ def _estimate(state: ProcessorState, cyc: Cycle, latency_us: float) -> CycleResu
             status[c] = CornerStatus.INVALID
         elif k - last_problem[c] < checks.recover_cycles:
             status[c] = CornerStatus.DEGRADED
-    limp = cyc.synthetic or asm.by_index[IMU].timed_out(cyc.t)
+    limp = cyc.synthetic or asm.by_index[IMU].silent(cyc.t)
     mode = (Mode.LIMP if limp else Mode.STARTUP if not all(converged)
             else Mode.DEGRADED if any(status) else Mode.NORMAL)
     frames = _encode(state, cyc, out, status, mode, fallback, bad_signal, latency_us)

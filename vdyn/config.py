@@ -128,7 +128,7 @@ class ChecksConfig:
     recover_cycles: int = 10
     speed_hold: float = 0.5
     fallback_speed: float = 15.0
-    bind_early: float = 0.001
+    bind_early: float = 0.0005
     close_after: float = 0.003
     imu_grace: float = 0.002
     max_gap: float = 1.0

@@ -1,0 +1,170 @@
+"""The frame processor: cycle formation, four VDYN frames per cycle, statuses under faults."""
+
+import numpy as np
+import pytest
+
+from gateway.processor import CornerStatus, Mode
+
+P = 0.004
+
+
+def _names(bus, result):
+    return [bus.codec.by_id[m.arbitration_id].name for m in result.frames]
+
+
+def test_every_cycle_yields_four_corners_and_status_at_the_imu_time(bus, clean_run):
+    results, proc = bus.run_all(clean_run.frames)
+    assert len(results) == len(clean_run.t)
+    imu_times = [m.timestamp for m in clean_run.frames if m.arbitration_id == bus.id["BODY_IMU"]]
+    assert [r.t for r in results] == imu_times
+    for r in results:
+        assert _names(bus, r) == ["VDYN_FL", "VDYN_FR", "VDYN_RL", "VDYN_RR", "VDYN_STATUS"]
+        assert all(m.timestamp == r.t for m in r.frames)
+    st = proc.stats
+    assert st["cycles"] == len(results) and st["frames_out"] == 5 * len(results)
+    assert st["frames_in"] == len(clean_run.frames)
+    assert st["rejected"] == {"initial": 7}  # one per input message at the start
+
+
+def test_startup_invalid_then_ok_and_estimates_track_truth(bus, clean_run):
+    results, _ = bus.run_all(clean_run.frames)
+    t, status = bus.statuses(results)
+    assert (status[t < 0.4] == CornerStatus.INVALID).all()  # not converged yet
+    assert (status[t > 0.6] == CornerStatus.OK).all()
+    assert results[-1].mode == Mode.NORMAL and results[0].mode == Mode.STARTUP
+    est = np.array([r.wheel_vel for r in results])[t > 1.0]
+    true = clean_run.wheel_vel[t > 1.0]
+    r2 = 1 - np.sum((est - true) ** 2, axis=0) / np.sum((true - true.mean(0)) ** 2, axis=0)
+    assert (r2 > 0.8).all()
+
+
+def test_decoded_output_matches_the_results(bus, clean_run):
+    results, _ = bus.run_all(clean_run.frames[:600])
+    for r in results[-6:-1]:  # the last one is cut off mid-cycle
+        for c, m in enumerate(r.frames[:4]):
+            d = bus.codec.decode(m)
+            assert d["Status"] == r.status[c]
+            assert d["BodyVel"] == pytest.approx(np.clip(r.body_vel[c], -2, 2), abs=6e-4)
+            assert d["TireForce"] == pytest.approx(np.clip(r.tire_force[c], 0, 16000), abs=0.6)
+        s = bus.codec.decode(r.frames[4])
+        assert s["CycleCounter"] == results.index(r) and s["Missing"] == 0
+
+
+def test_batching_does_not_change_the_output(bus, clean_run):
+    frames = clean_run.frames[:1500]
+    a, _ = bus.run_all(frames)
+    b, _ = bus.run_all(frames, chunk=7)
+    assert [bytes(m.data) for r in a for m in r.frames] == [
+        bytes(m.data) for r in b for m in r.frames]
+
+
+def test_corner_body_acceleration_uses_roll_and_pitch(bus):
+    """zdd_i = zdd_imu + (y_i - y_imu) phidd - (x_i - x_imu) thetadd (DESIGN.md section 3)."""
+    proc = bus.make_processor({"vehicle": {"geometry": {"imu_position": [0.3, 0.1, 0.0]}},
+                               "checks": {"rate_filter_tau": 1e-6}})
+    seen = []
+    step = proc.state.bank.step
+    proc.state.bank.step = lambda y, v, s, x: seen.append(np.array(y)) or step(y, v, s, x)
+    frames = []
+    for k in range(20):  # roll rate ramps at 2 rad/s^2, pitch rate at -1 rad/s^2
+        t = k * P
+        frames.append(bus.codec.encode("BODY_IMU", {"AccelZ": 1.0, "RollRate": 2.0 * t,
+                                                    "PitchRate": -1.0 * t}, k, t))
+    proc.process(frames, frames[-1].timestamp)
+    proc.flush()
+    assert len(seen) == 20
+    y = seen[-1][:, 0]
+    g = proc.config.geometry
+    for c, name in enumerate(("FL", "FR", "RL", "RR")):
+        x_i, y_i = g.corner_position(name)
+        assert y[c] == pytest.approx(1.0 + (y_i - 0.1) * 2.0 - (x_i - 0.3) * -1.0, abs=0.02)
+
+
+def _drop(frames, ident, t0, t1):
+    return [m for m in frames if not (m.arbitration_id == ident and t0 <= m.timestamp < t1)]
+
+
+def test_one_corner_stops_for_half_a_second(bus, clean_run):
+    frames = _drop(clean_run.frames, bus.id["WHEEL_RL"], 1.0, 1.5)
+    results, _ = bus.run_all(frames)
+    t, status = bus.statuses(results)
+    during = (t >= 1.0 + 3 * P - 1e-9) & (t < 1.5)
+    assert (status[during, 2] != CornerStatus.OK).all()
+    assert (status[(t > 1.02) & (t < 1.5), 2] == CornerStatus.INVALID).all()  # timed out
+    others = (t > 0.6)
+    assert (status[others][:, [0, 1, 3]] == CornerStatus.OK).all()
+    assert (status[t >= 1.5 + 0.25, 2] == CornerStatus.OK).all()
+    missing = [bus.codec.decode(r.frames[4])["Missing"] for r in results if 1.1 < r.t < 1.4]
+    assert all(m == 1 << 2 for m in missing)
+
+
+def test_imu_stops_then_recovers(bus, clean_run):
+    frames = _drop(clean_run.frames, bus.id["BODY_IMU"], 1.0, 1.5)
+    results, proc = bus.run_all(frames)
+    t, status = bus.statuses(results)
+    assert np.allclose(np.diff(t), P, atol=2e-4)  # the grid goes on without the IMU
+    during = (t >= 1.0 + 3 * P - 1e-9) & (t < 1.5)
+    assert during.sum() >= 120
+    assert np.isin(status[during], (CornerStatus.DEGRADED, CornerStatus.INVALID)).all()
+    assert all(r.mode == Mode.LIMP for r in results if 1.0 <= r.t < 1.5)
+    assert (status[t >= 1.75] == CornerStatus.OK).all()
+    assert proc.stats["cycles_without_imu"] == during.sum() + (t[(t >= 1.0) & ~during]
+                                                                < 1.5).sum()
+
+
+def test_crc_errors_on_one_percent_of_frames(bus, clean_run):
+    rng = np.random.default_rng(7)
+    frames = []
+    corrupted = 0
+    for m in clean_run.frames:
+        if m.timestamp > 0.1 and rng.random() < 0.01:
+            m = bus.copy_msg(m)
+            m.data[-1] ^= 1 << int(rng.integers(8))
+            corrupted += 1
+        frames.append(m)
+    clean, _ = bus.run_all(clean_run.frames)
+    noisy, proc = bus.run_all(frames)
+    assert proc.stats["rejected"]["crc"] == corrupted
+    t = np.array([r.t for r in clean])
+    late = t > 1.0
+    for name in ("body_vel", "wheel_vel"):
+        a = np.array([getattr(r, name) for r in clean])[late]
+        b = np.array([getattr(r, name) for r in noisy])[late]
+        true = getattr(clean_run, name)[late]
+        err_clean = np.sqrt(np.mean((a - true) ** 2))
+        assert np.sqrt(np.mean((b - true) ** 2)) < 1.2 * err_clean + 1e-3
+        assert np.max(np.abs(a - b)) < 5 * np.array([r.std for r in clean])[late].max()
+
+
+def test_speed_held_then_fallback(bus, clean_run):
+    speed_id = bus.id["VEHICLE_SPEED"]
+    frames = [m for m in clean_run.frames if not (m.arbitration_id == speed_id
+                                                  and m.timestamp >= 1.0)]
+    results, _ = bus.run_all(frames, {"checks": {"speed_hold": 0.3}})
+    flags = {round(r.t, 3): bus.codec.decode(r.frames[4])["SpeedFallback"] for r in results}
+    assert flags[1.2] == 0 and flags[1.4] == 1
+    t, status = bus.statuses(results)
+    assert (status[(t > 1.31)] == CornerStatus.DEGRADED).all()
+    assert (status[(t > 0.6) & (t < 1.25)] == CornerStatus.OK).all()
+
+
+def test_late_wheel_frame_is_dropped(bus, clean_run):
+    """FL of cycle k arrives 3.2 ms after its IMU: cycle k closed at +3 ms without it; the frame
+    is older than the next IMU by more than bind_early, so it is dropped as late."""
+    frames = list(clean_run.frames[:2400])
+    fl = bus.id["WHEEL_FL"]
+    k = next(i for i, m in enumerate(frames) if m.arbitration_id == fl and m.timestamp > 1.0)
+    late = bus.copy_msg(frames.pop(k))
+    t_imu = late.timestamp - 1e-4
+    late.timestamp = t_imu + 0.0032
+    j = next(i for i, m in enumerate(frames) if m.timestamp > late.timestamp)
+    frames.insert(j, late)
+    results, proc = bus.run_all(frames)
+    n_imu = sum(m.arbitration_id == bus.id["BODY_IMU"] for m in frames)
+    assert len(results) == n_imu and all(len(r.frames) == 5 for r in results)
+    assert proc.stats["rejected"]["late"] == 1
+    own = next(r for r in results if abs(r.t - t_imu) < 1e-9)
+    assert bus.codec.decode(own.frames[4])["Missing"] == 1  # its own cycle lacked FL
+    after = results[results.index(own) + 1]
+    assert bus.codec.decode(after.frames[4])["Missing"] == 0  # the next cycle has its own FL
+    assert own.status[0] == CornerStatus.DEGRADED and own.status[1] == CornerStatus.OK
