@@ -30,10 +30,11 @@ WRAPPERS = {2: "fmi2_quarter_car.c", 3: "fmi3_quarter_car.c"}
 HEADERS = {2: ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"),
            3: ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h")}
 DEFAULT_ORDER = (0, 1, 2, 3, 4)
+_GUID_SLOT = "@GUID@"
 CFLAGS = ("-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wextra", "-ffp-contract=off")
 
 # SI base-unit exponents of the units the variables use
-_UNITS = {"m": {"m": 1}, "m/s": {"m": 1, "s": -1}, "m/s2": {"m": 1, "s": -2},
+UNITS_SI = {"m": {"m": 1}, "m/s": {"m": 1, "s": -1}, "m/s2": {"m": 1, "s": -2},
           "N": {"kg": 1, "m": 1, "s": -2}, "kg": {"kg": 1}, "N/m": {"kg": 1, "s": -2},
           "N.s/m": {"kg": 1, "s": -1}, "1/m": {"m": -1}, "1": {}}
 
@@ -100,7 +101,7 @@ def _fmi2_variables(p: VehicleParams) -> tuple[list[str], dict[str, int]]:
     return out, index
 
 
-def _unit_xml(name: str, exponents: dict[str, int]) -> str:
+def unit_xml(name: str, exponents: dict[str, int]) -> str:
     base = " ".join(f'{k}="{v}"' for k, v in exponents.items())
     return f'    <Unit name="{name}"><BaseUnit {base}/></Unit>' if base else \
         f'    <Unit name="{name}"/>'
@@ -115,7 +116,7 @@ def model_description_fmi2(guid: str, params: VehicleParams | None = None,
     def unknowns(names: tuple[str, ...]) -> str:
         return "\n".join(f'      <Unknown index="{index[n]}"/>' for n in names)
 
-    units = "\n".join(_unit_xml(u, e) for u, e in _UNITS.items())
+    units = "\n".join(unit_xml(u, e) for u, e in UNITS_SI.items())
     files = "\n".join(f'      <File name="{f}"/>' for f in (MODEL_SOURCES[1], WRAPPERS[2]))
     template = Template((SRC / "modelDescription2.xml").read_text(encoding="utf-8"))
     return template.substitute(
@@ -126,9 +127,10 @@ def model_description_fmi2(guid: str, params: VehicleParams | None = None,
         initial_unknowns=unknowns(C.OUTPUTS + C.DERIVATIVES))
 
 
-def _guid(fmi_version: int, state_order: tuple[int, ...]) -> str:
-    h = hashlib.sha256(repr(state_order).encode())
-    for name in (*MODEL_SOURCES, WRAPPERS[fmi_version], f"modelDescription{fmi_version}.xml"):
+def _guid(fmi_version: int, description: str) -> str:
+    """A GUID from the sources and the rendered description (so equal inputs, equal FMU)."""
+    h = hashlib.sha256(description.encode())
+    for name in (*MODEL_SOURCES, WRAPPERS[fmi_version]):
         h.update((SRC / name).read_bytes())
     return "{" + str(uuid.UUID(bytes=h.digest()[:16], version=4)) + "}"
 
@@ -157,19 +159,21 @@ def build_fmu(output: str | Path, fmi_version: int = 2,
     output = Path(output)
     if sorted(state_order) != list(DEFAULT_ORDER):
         raise FmuError(f"vdyn fmu build: state_order {state_order} is not a permutation of 0..4")
-    guid = _guid(fmi_version, state_order)
     if fmi_version == 2:
-        xml = model_description_fmi2(guid, state_order=state_order)
+        xml = model_description_fmi2(_GUID_SLOT, state_order=state_order)
     else:
         from estimator.fmu.build3 import model_description_fmi3
-        xml = model_description_fmi3(guid, state_order=state_order)
+        xml = model_description_fmi3(_GUID_SLOT, state_order=state_order)
+    guid = _guid(fmi_version, xml)
+    xml = xml.replace(_GUID_SLOT, guid)
     with tempfile.TemporaryDirectory(prefix="vdyn-fmu-") as tmp:
         root = Path(tmp) / "fmu"
         sources = root / "sources"
         binaries = root / "binaries" / platform_dir(fmi_version)
         sources.mkdir(parents=True)
         binaries.mkdir(parents=True)
-        for name in (*MODEL_SOURCES, WRAPPERS[fmi_version]):
+        extra = ("buildDescription.xml",) if fmi_version == 3 else ()
+        for name in (*MODEL_SOURCES, WRAPPERS[fmi_version], *extra):
             shutil.copyfile(SRC / name, sources / name)
         (sources / "fmu_build.h").write_text(
             f'#define MODEL_GUID "{guid}"\n'

@@ -49,10 +49,11 @@ class FmuSpec:
     provides_directional_derivative: bool
     vr_states: tuple[int, ...]
     vr_derivatives: tuple[int, ...]
+    damper_array: int = 0  # 0: scalars damper_velocity[k]; N: one FMI 3 array of N elements
 
     @property
     def max_points(self) -> int:
-        return len(self.vr_damper_v)
+        return self.damper_array or len(self.vr_damper_v)
 
 
 def open_fmu(path: str | Path) -> FmuSpec:
@@ -145,8 +146,16 @@ def _states(path: Path, md: ModelDescription) -> tuple[tuple[int, ...], list[int
     return perm, vr_x, vr_der
 
 
-def _damper(path: Path, vs: dict[str, ModelVariable], base: str) -> list[int]:
-    """References of ``base[1]``, ``base[2]``, ... (FMI 2 scalars, or FMI 3 scalars)."""
+def _damper(path: Path, vs: dict[str, ModelVariable], base: str) -> tuple[list[int], int]:
+    """References of ``base[1]``, ``base[2]``, ... (scalars: FMI 2 and 3), or of the FMI 3
+    array ``base`` and its size."""
+    array = vs.get(base)
+    if array is not None and array.dimensions:
+        if array.type not in REAL_TYPES or array.causality != "parameter":
+            raise FmuError(f'{path}: variable "{base}" must be a Float64 parameter')
+        if len(array.dimensions) != 1 or array.dimensions[0].start is None:
+            raise FmuError(f'{path}: variable "{base}" must be a 1-D array of fixed size')
+        return [array.valueReference], int(array.dimensions[0].start)
     refs: list[int] = []
     while (name := f"{base}[{len(refs) + 1}]") in vs:
         refs.append(vs[name].valueReference)
@@ -154,7 +163,7 @@ def _damper(path: Path, vs: dict[str, ModelVariable], base: str) -> list[int]:
         raise FmuError(f'{path}: missing variables "{base}[1]" ... of the contract (the damper '
                        f"map as an array parameter; {CONTRACT_HINT})")
     _require(path, vs, C.damper_names(base, len(refs)), "parameter")
-    return refs
+    return refs, 0
 
 
 def _check_variables(path: Path, md: ModelDescription, version: int) -> dict[str, Any]:
@@ -169,17 +178,17 @@ def _check_variables(path: Path, md: ModelDescription, version: int) -> dict[str
                        f"parameter; {CONTRACT_HINT})")
     if n.type not in ("Integer", "Int32") or n.causality != "parameter":
         raise FmuError(f'{path}: variable "{C.N_POINTS}" must be an Integer parameter')
-    dv = _damper(path, vs, C.DAMPER_VELOCITY)
-    df = _damper(path, vs, C.DAMPER_FORCE)
-    if len(dv) != len(df):
-        raise FmuError(f"{path}: {C.DAMPER_VELOCITY} has {len(dv)} points, {C.DAMPER_FORCE} "
-                       f"{len(df)}; they must match")
+    dv, nv = _damper(path, vs, C.DAMPER_VELOCITY)
+    df, nf = _damper(path, vs, C.DAMPER_FORCE)
+    if (len(dv), nv) != (len(df), nf):
+        raise FmuError(f"{path}: {C.DAMPER_VELOCITY} has {nv or len(dv)} points, "
+                       f"{C.DAMPER_FORCE} {nf or len(df)}; they must match")
     me = md.modelExchange
     return dict(model_identifier=me.modelIdentifier, guid=md.guid or "", perm=perm,
                 vr_inputs=tuple(inputs), vr_outputs=tuple(outputs), vr_params=tuple(params),
                 vr_n_points=n.valueReference, vr_damper_v=tuple(dv), vr_damper_f=tuple(df),
                 provides_directional_derivative=bool(me.providesDirectionalDerivative),
-                vr_states=tuple(vr_x), vr_derivatives=tuple(vr_der))
+                vr_states=tuple(vr_x), vr_derivatives=tuple(vr_der), damper_array=nv)
 
 
 def _extract(path: Path) -> Path:

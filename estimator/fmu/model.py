@@ -139,8 +139,11 @@ class FmuModel:
         n = len(p.damper_velocity)
         set_real(list(s.vr_params), [float(getattr(p, k)) for k in C.PARAMETERS])
         set_int([s.vr_n_points], [n])
-        set_real(list(s.vr_damper_v[:n]), [float(v) for v in p.damper_velocity])
-        set_real(list(s.vr_damper_f[:n]), [float(f) for f in p.damper_force])
+        for vrs, values in ((s.vr_damper_v, p.damper_velocity), (s.vr_damper_f, p.damper_force)):
+            if s.damper_array:  # one FMI 3 array: all N elements, the unused ones 0
+                set_real(list(vrs), [float(v) for v in values] + [0.0] * (s.damper_array - n))
+            else:
+                set_real(list(vrs[:n]), [float(v) for v in values])
 
     def _bind2(self, fmu: FMU2Model) -> None:
         self._c = fmu.component

@@ -20,3 +20,9 @@ def _one_blas_thread() -> None:
 def fmu2(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The FMI 2.0 Model Exchange FMU of ``vdyn fmu build``."""
     return build_fmu(tmp_path_factory.mktemp("fmu") / "quarter_car.fmu", fmi_version=2)
+
+
+@pytest.fixture(scope="session")
+def fmu3(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The FMI 3.0 Model Exchange FMU of ``vdyn fmu build --fmi-version 3``."""
+    return build_fmu(tmp_path_factory.mktemp("fmu3") / "quarter_car3.fmu", fmi_version=3)
