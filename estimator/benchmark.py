@@ -1,0 +1,113 @@
+"""``vdyn bench`` section "estimator": µs per four-corner cycle, against filterpy in the same run.
+
+A *cycle* is predict + update of all four corners with the three measurements: one
+``EstimatorBank.step`` (the whole call as the gateway sees it, Python wrapper included) or, for
+the baseline, ``predict`` + ``update`` of four filterpy ``UnscentedKalmanFilter`` objects with
+the same model (RK4 of :class:`~estimator.model.NativeModel`), the same
+``MerweScaledSigmaPoints`` and weights. The inputs are a simulated quarter-car run, cycled.
+The garbage collector is paused while timing. Not a test module.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+from estimator import quarter_car as qc
+from estimator.bank import EstimatorBank
+from estimator.model import NativeModel, rk4
+from estimator.params import EstimatorConfig, VehicleParams
+
+SPEED = 20.0
+
+
+def _inputs(n: int, p: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
+    """n samples of (y (4, 3), xd_o (4,)) from the quarter car on a random road."""
+    rng = np.random.default_rng(0)
+    x = np.zeros(5)
+    Y = np.empty((n, 4, 3))
+    XO = np.empty((n, 4))
+    road = 0.0
+    for k in range(n):
+        road = 0.98 * road + rng.normal(scale=0.05)
+        x = qc.rk4_step(x, SPEED, road, p, 0.004)
+        Y[k] = qc.measurements(x, SPEED, road, p) + rng.normal(size=(4, 3)) * [0.3, 0.2, 1e-4]
+        XO[k] = road
+    return Y, XO
+
+
+def _time(cycle: Callable[[int], object], reps: int) -> dict[str, float]:
+    ts = np.empty(reps)
+    gc.disable()
+    try:
+        for k in range(reps):
+            t0 = time.perf_counter_ns()
+            cycle(k)
+            ts[k] = time.perf_counter_ns() - t0
+    finally:
+        gc.enable()
+    ts /= 1e3
+    return {"cycle_us_median": float(np.median(ts)), "cycle_us_p99": float(np.percentile(ts, 99)),
+            "cycles": reps}
+
+
+def _bank_cycle(kind: str, backend: str, Y: np.ndarray, XO: np.ndarray,
+                p: VehicleParams) -> Callable[[int], object]:
+    bank = EstimatorBank(EstimatorConfig(kind=kind), [p] * 4, backend=backend)
+    bank.warm_up()
+    valid = np.ones((4, 3), dtype=bool)
+    n = len(Y)
+    return lambda k: bank.step(Y[k % n], valid, SPEED, XO[k % n])
+
+
+def _filterpy_cycle(Y: np.ndarray, p: VehicleParams) -> Callable[[int], object]:
+    cfg = EstimatorConfig()
+    model = NativeModel(p)
+    ukfs = []
+    for _ in range(4):
+        pts = MerweScaledSigmaPoints(5, cfg.sigma_alpha, cfg.sigma_beta, cfg.sigma_kappa)
+        u = UnscentedKalmanFilter(dim_x=5, dim_z=3, dt=cfg.sample_time, points=pts,
+                                  fx=lambda x, dt, v: rk4(model, x, v, 0.0, dt),
+                                  hx=lambda x, v: model.measurements(x, v, 0.0))
+        u.Q = np.diag(np.square(cfg.process_noise))
+        u.R = np.diag(np.square(cfg.measurement_noise))
+        u.P = cfg.initial_covariance_factor * u.Q
+        ukfs.append(u)
+    n = len(Y)
+
+    def cycle(k: int) -> None:
+        for c, u in enumerate(ukfs):
+            u.predict(v=SPEED)
+            u.update(Y[k % n, c], v=SPEED)
+
+    return cycle
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    """The estimator section: srukf, srukf_xo, ekf (compiled), srukf_numpy, filterpy_ukf."""
+    quick = bool(getattr(args, "quick", False))
+    reps, slow_reps = (1000, 40) if quick else (10000, 300)
+    p = VehicleParams()
+    Y, XO = _inputs(500, p)
+    out: dict[str, Any] = {}
+    for kind in ("srukf", "srukf_xo", "ekf"):
+        cycle = _bank_cycle(kind, "numba", Y, XO, p)
+        _time(cycle, reps // 10)  # settle caches
+        out[kind] = _time(cycle, reps)
+    out["srukf_numpy"] = _time(_bank_cycle("srukf", "numpy", Y, XO, p), slow_reps)
+    out["filterpy_ukf"] = _time(_filterpy_cycle(Y, p), slow_reps)
+    base = out["filterpy_ukf"]["cycle_us_median"]
+    out["srukf_speedup_vs_filterpy"] = base / out["srukf"]["cycle_us_median"]
+    out["ekf_speedup_vs_filterpy"] = base / out["ekf"]["cycle_us_median"]
+    out["srukf_speedup_vs_numpy_reference"] = (out["srukf_numpy"]["cycle_us_median"]
+                                               / out["srukf"]["cycle_us_median"])
+    return out
+
+
+__all__ = ["run"]
