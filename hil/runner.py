@@ -105,12 +105,12 @@ def run_processor(run: SimRun, config: Config) -> Estimates:
     for frames in run.cycle_frames:
         if frames:
             results.extend(proc.process(frames, frames[-1].timestamp))
-    results.extend(proc.process([], float(run.t[-1]) + 1.0))
+    results.extend(proc.flush())
     for res in results:
         k = int(round(res.t / run.sample_time))
         if 0 <= k < n:
             out[0, k], out[1, k], out[2, k] = res.body_vel, res.wheel_vel, res.tire_force
-    resets = int(proc.stats.get("resets", 0)) if hasattr(proc, "stats") else 0
+    resets = int(proc.stats.get("resets", 0))
     return Estimates(out[0], out[1], out[2], resets)
 
 

@@ -1,0 +1,166 @@
+"""``vdyn eval``: the paper's Tables 2 and 4 on the simulated world, next to the paper's numbers.
+
+Table 2 (paper section 5): EKF and SR-UKF with the initial Q ("ini": :data:`hil.tune.INITIAL_Q`,
+the value the tuning starts from) and the tuned Q ("opt": ``hil/data/tuned_<kind>.toml``, written
+by ``vdyn tune``; not re-tuned here). R^2 (eq. 15) of body velocity, wheel velocity and tire force
+on a stochastic road (:data:`ROAD`) and of the tire force on the four-post sine sweep
+(:data:`SWEEP`). Table 4 (section 6.2): SR-UKF against SR-UKF_xo with the obstacle preview of
+setups 1-3 on the obstacle crossing :data:`OBSTACLE` (all with the tuned SR-UKF Q).
+
+Every run goes the way a user's log goes: simulated frames -> ``gateway.processor`` -> estimates,
+on the full-vehicle plant; R^2 is the mean over the four corners, the first second left out.
+The seeds are not among those used for tuning.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+from hil import runner
+from hil.simulate import SimRun, simulate
+from hil.tune import DATA, INITIAL_Q
+from vdyn.config import Config, load_config
+from vdyn.errors import HilError
+
+
+@dataclass(frozen=True)
+class EvalCase:
+    scenario: str
+    duration: float
+    seed: int
+
+
+ROAD = EvalCase("iso-b-20", 60.0, 201)
+SWEEP = EvalCase("sweep", 60.0, 202)
+OBSTACLE = EvalCase("table4", 30.0, 203)
+
+PAPER_TABLE2 = {
+    "EKF_ini": {"body_vel": 0.576, "wheel_vel": 0.724, "tire_force": 0.939,
+                "tire_force_sweep": 0.904},
+    "SRUKF_ini": {"body_vel": 0.693, "wheel_vel": 0.808, "tire_force": 0.965,
+                  "tire_force_sweep": 0.908},
+    "EKF_opt": {"body_vel": 0.741, "wheel_vel": 0.810, "tire_force": 0.951,
+                "tire_force_sweep": 0.914},
+    "SRUKF_opt": {"body_vel": 0.776, "wheel_vel": 0.851, "tire_force": 0.986,
+                  "tire_force_sweep": 0.904},
+}
+PAPER_TABLE4 = {
+    "SRUKF": {"body_vel": 0.695, "wheel_vel": 0.772, "tire_force": 0.777},
+    "SRUKF_xo_1": {"body_vel": 0.826, "wheel_vel": 0.780, "tire_force": 0.822},
+    "SRUKF_xo_2": {"body_vel": 0.809, "wheel_vel": 0.785, "tire_force": 0.827},
+    "SRUKF_xo_3": {"body_vel": 0.717, "wheel_vel": 0.711, "tire_force": 0.801},
+}
+
+
+def tuned_noise(kind: str, data: Path = DATA) -> tuple[float, ...]:
+    """The stored tuned process noise of ``kind`` ("srukf" or "ekf")."""
+    path = data / f"tuned_{kind}.toml"
+    try:
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+        return tuple(float(q) for q in doc["estimator"]["process_noise"])
+    except (OSError, KeyError, tomllib.TOMLDecodeError) as err:
+        raise HilError(f"{path}: no tuned process_noise ({err}); run vdyn tune") from err
+
+
+class Reporter:
+    """Progress lines on stderr."""
+
+    def __init__(self, total: int, quiet: bool = False) -> None:
+        self.total, self.done, self.quiet = total, 0, quiet
+
+    def step(self, what: str) -> None:
+        self.done += 1
+        if not self.quiet:
+            print(f"vdyn eval: [{self.done}/{self.total}] {what}", file=sys.stderr, flush=True)
+
+
+def _sim(case: EvalCase, config: Config, duration: float | None, setup: int | None = None
+         ) -> SimRun:
+    return simulate(case.scenario, duration or case.duration, config, case.seed,
+                    obstacle_setup=setup)
+
+
+def table2(config: Config, duration: float | None, rep: Reporter,
+           keep: dict | None = None) -> dict[str, dict[str, float]]:
+    road, sweep = _sim(ROAD, config, duration), _sim(SWEEP, config, duration)
+    out: dict[str, dict[str, float]] = {}
+    for kind, label in (("ekf", "EKF"), ("srukf", "SRUKF")):
+        for tag, q in (("ini", INITIAL_Q), ("opt", tuned_noise(kind))):
+            cfg = runner.estimator_config(config, kind, q)
+            est_road = runner.run_processor(road, cfg)
+            est_sweep = runner.run_processor(sweep, cfg)
+            r = runner.score(road, est_road)
+            r["tire_force_sweep"] = runner.score(sweep, est_sweep)["tire_force"]
+            out[f"{label}_{tag}"] = r
+            if keep is not None:
+                keep[f"{label}_{tag}"] = (road, est_road, sweep, est_sweep)
+            rep.step(f"Table 2 {label}_{tag}")
+    return out
+
+
+def table4(config: Config, duration: float | None, rep: Reporter,
+           keep: dict | None = None) -> dict[str, dict[str, float]]:
+    q = tuned_noise("srukf")
+    out: dict[str, dict[str, float]] = {}
+    runs = {s: _sim(OBSTACLE, config, duration, setup=s) for s in (1, 2, 3)}
+    for name, kind, setup in (("SRUKF", "srukf", 1), ("SRUKF_xo_1", "srukf_xo", 1),
+                              ("SRUKF_xo_2", "srukf_xo", 2), ("SRUKF_xo_3", "srukf_xo", 3)):
+        est = runner.run_processor(runs[setup], runner.estimator_config(config, kind, q))
+        out[name] = runner.score(runs[setup], est)
+        if keep is not None:
+            keep[name] = (runs[setup], est)
+        rep.step(f"Table 4 {name}")
+    return out
+
+
+def print_tables(t2: dict, t4: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    rows = (("body_vel", "R² ẋ_b"), ("wheel_vel", "R² ẋ_w"), ("tire_force", "R² F_z"),
+            ("tire_force_sweep", "R² F_z sweep"))
+    for title, table, paper in (("Table 2 (stochastic road; sine sweep)", t2, PAPER_TABLE2),
+                                ("Table 4 (obstacle crossing)", t4, PAPER_TABLE4)):
+        tab = Table(title=f"{title}: vdyn (paper)")
+        tab.add_column("")
+        for col in table:
+            tab.add_column(col, justify="right")
+        for key, label in rows:
+            if key not in next(iter(table.values())):
+                continue
+            tab.add_row(label, *(f"{table[c][key]:.3f} ({paper[c][key]:.3f})" for c in table))
+        console.print(tab)
+
+
+def run_command(args: argparse.Namespace) -> int:
+    config = load_config(args.config)
+    rep = Reporter(12, quiet=False)
+    keep: dict | None = {} if args.plots else None
+    t2 = table2(config, args.duration, rep, keep)
+    t4 = table4(config, args.duration, rep, keep)
+    if args.plots:
+        from hil import plots
+
+        paths = plots.write_all(Path(args.plots), keep)
+        print(f"vdyn eval: plots -> {', '.join(str(p) for p in paths)}", file=sys.stderr)
+    if args.json:
+        print(json.dumps({"table2": t2, "table4": t4}, indent=2))
+    else:
+        print_tables(t2, t4)
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("eval", help="the paper's Tables 2 and 4 on the simulated vehicle")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--plots", metavar="DIR", help="write PNG plots like the paper's Fig. 5, 6")
+    p.add_argument("--config", help="TOML configuration (vehicle; Q comes from hil/data)")
+    p.add_argument("--duration", type=float, default=None,
+                   help="seconds per run (default: 60 road/sweep, 30 obstacles)")
+    p.set_defaults(func=run_command)

@@ -1,0 +1,262 @@
+"""``vdyn tune``: the paper's section 5 -- optimise the diagonal of Q, write it to a config.
+
+The parameters are theta = log10 of the five process-noise std devs (``process_noise``,
+Q = diag(q^2)), with P_ini = alpha_P Q (``initial_covariance_factor``, 10 as in the paper) and R
+fixed (eq. 13). The cost is eq. 14 over a *mix* of cases::
+
+    J = sum over cases, sum over parts i of J_i / omega_i       (J_i: relative MSE, eq. 15)
+
+parts ``body_vel``, ``wheel_vel``, ``tire_force`` on the simulated roads and
+``tire_force_sweep`` on the four-post sine sweep, whose weight is larger (omega smaller), as the
+paper prioritises the measured tire force. The mix spans ISO classes, speeds, both plants and
+vehicles perturbed by up to +-10 % against the observer's nominal parameters, so the defaults are
+not fitted to one road or one car; :data:`HELD_OUT` are scenarios/seeds never used in tuning.
+
+The optimiser is scipy's ``differential_evolution`` (bounded, log-space), started from the
+initial values, with candidates evaluated in parallel worker processes (spawn context), then a
+short bounded Nelder-Mead polish. The estimators run through :func:`hil.runner.run_bank`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy import optimize
+
+from hil import runner
+from hil.simulate import SimRun, simulate
+from vdyn.config import Config, load_config
+from vdyn.errors import HilError
+
+DATA = Path(__file__).resolve().parent / "data"
+# the Q the tuning starts from ("ini" of Table 2): the estimator's first default
+INITIAL_Q = (1e-5, 4e-3, 1e-5, 4e-2, 5e-4)
+LOG_BOUNDS = ((-9.0, -2.0), (-7.0, 0.0), (-9.0, -2.0), (-5.0, 0.5), (-7.0, 0.0))
+WEIGHTS = {"body_vel": 1.0, "wheel_vel": 1.0, "tire_force": 1.0, "tire_force_sweep": 0.5}
+ROAD_PARTS = ("body_vel", "wheel_vel", "tire_force")
+
+
+@dataclass(frozen=True)
+class Case:
+    """One simulated run of the tuning mix."""
+
+    scenario: str
+    duration: float = 20.0
+    seed: int = 1
+    perturb: float = 0.0
+
+    @property
+    def parts(self) -> tuple[str, ...]:
+        return ("tire_force_sweep",) if "sweep" in self.scenario else ROAD_PARTS
+
+    def label(self) -> str:
+        return f"{self.scenario}/s{self.seed}" + (f"/p{self.perturb:g}" if self.perturb else "")
+
+
+TUNING_MIX = (
+    Case("iso-a-30", 20.0, 11), Case("iso-c-15", 20.0, 12, 0.1), Case("iso-b-10", 20.0, 13, 0.1),
+    Case("iso-d-10", 20.0, 14), Case("qc-iso-b-20", 20.0, 15), Case("eq7-b-20", 20.0, 16, 0.1),
+    Case("sweep", 30.0, 17), Case("sweep-roll", 30.0, 18, 0.1),
+)
+HELD_OUT = (
+    Case("iso-b-20", 30.0, 101), Case("iso-b-30", 30.0, 102, 0.1), Case("iso-e-5", 30.0, 103),
+    Case("iso-c-10", 30.0, 104, 0.1), Case("qc-iso-c-15", 30.0, 105),
+    Case("sweep-pitch", 30.0, 106), Case("table4", 30.0, 107, 0.1),
+)
+
+_CACHE: dict[Case, SimRun] = {}
+
+
+def sim_case(case: Case, config: Config) -> SimRun:
+    """The case's run (cached per process; deterministic in the case)."""
+    run = _CACHE.get(case)
+    if run is None:
+        run = simulate(case.scenario, case.duration, config, case.seed, perturb=case.perturb,
+                       encode=False)
+        _CACHE[case] = run
+    return run
+
+
+def case_costs(case: Case, config: Config) -> dict[str, float]:
+    """J_i (eq. 15) of the case's parts for the config's estimator."""
+    run = sim_case(case, config)
+    est = runner.run_bank(run, config)
+    r2 = runner.score(run, est)
+    if case.parts == ("tire_force_sweep",):
+        return {"tire_force_sweep": 1.0 - r2["tire_force"]}
+    return {q: 1.0 - r2[q] for q in ROAD_PARTS}
+
+
+def total_cost(costs: Sequence[dict[str, float]]) -> float:
+    """Eq. 14 summed over the cases (each J_i capped at 10 so one diverged case cannot hide
+    the others' gradient)."""
+    return float(sum(min(c[k], 10.0) / WEIGHTS[k] for c in costs for k in c))
+
+
+@dataclass(frozen=True)
+class Objective:
+    """Picklable J(theta) for the worker processes."""
+
+    kind: str
+    cases: tuple[Case, ...]
+    config_path: str | None
+
+    def costs(self, theta: Sequence[float]) -> list[dict[str, float]]:
+        config = runner.estimator_config(load_config(self.config_path), self.kind,
+                                         tuple(10.0 ** np.asarray(theta)))
+        return [case_costs(c, config) for c in self.cases]
+
+    def __call__(self, theta: Sequence[float]) -> float:
+        try:
+            return total_cost(self.costs(theta))
+        except Exception:  # noqa: BLE001 - a candidate that breaks the filter is just bad
+            return 1e6
+
+
+def mean_r2(costs: Sequence[dict[str, float]]) -> dict[str, float]:
+    """Mean R^2 per part over the cases that have it."""
+    out: dict[str, list[float]] = {}
+    for c in costs:
+        for k, j in c.items():
+            out.setdefault(k, []).append(1.0 - j)
+    return {k: float(np.mean(v)) for k, v in out.items()}
+
+
+class Progress:
+    """Counts evaluations and prints the best cost so far on stderr."""
+
+    def __init__(self, budget: int) -> None:
+        self.budget, self.start, self.best, self.gen = budget, time.monotonic(), np.inf, 0
+
+    def __call__(self, xk: np.ndarray, convergence: float = 0.0) -> bool:
+        self.gen += 1
+        print(f"vdyn tune: generation {self.gen}, {time.monotonic() - self.start:.0f} s, "
+              f"q = {_fmt(10.0 ** xk)}", file=sys.stderr, flush=True)
+        return False
+
+
+def _fmt(q: Sequence[float]) -> str:
+    return "[" + ", ".join(f"{v:.3g}" for v in q) + "]"
+
+
+def optimise(obj: Objective, q0: Sequence[float], maxiter: int, popsize: int, workers: int,
+             polish_evals: int, seed: int = 0) -> tuple[np.ndarray, float]:
+    """Differential evolution in log10 space from q0 (parallel), then Nelder-Mead polish."""
+    x0 = np.clip(np.log10(np.asarray(q0, float)), [b[0] for b in LOG_BOUNDS],
+                 [b[1] for b in LOG_BOUNDS])
+    progress = Progress(maxiter)
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(workers) as pool:
+        res = optimize.differential_evolution(
+            obj, LOG_BOUNDS, x0=x0, maxiter=maxiter, popsize=popsize, seed=seed, tol=1e-3,
+            mutation=(0.5, 1.0), recombination=0.7, polish=False, init="sobol",
+            updating="deferred", workers=pool.map, callback=progress)
+    x, fx = res.x, float(res.fun)
+    if polish_evals > 0:
+        nm = optimize.minimize(obj, x, method="Nelder-Mead", bounds=LOG_BOUNDS,
+                               options={"maxfev": polish_evals, "xatol": 0.02, "fatol": 1e-3})
+        if nm.fun < fx:
+            x, fx = nm.x, float(nm.fun)
+    return 10.0 ** x, fx
+
+
+# --- command ----------------------------------------------------------------------------------
+
+def write_config(path: Path, kind: str, q: Sequence[float], note: str) -> None:
+    """A loadable TOML config holding the tuned ``process_noise`` (and the kind)."""
+    lines = [f"# written by vdyn tune: {note}", "[estimator]", f'kind = "{kind}"',
+             "process_noise = [" + ", ".join(f"{v:.6g}" for v in q) + "]", ""]
+    try:
+        path.write_text("\n".join(lines), encoding="utf-8")
+    except OSError as err:
+        raise HilError(f"{path}: cannot write the config: {err.strerror}") from err
+    load_config(path)  # what we wrote must load
+
+
+def _cases(names: Sequence[str] | None, duration: float | None) -> tuple[Case, ...]:
+    if not names:
+        cases = TUNING_MIX
+    else:
+        from hil.scenarios import get
+
+        for n in names:
+            get(n)  # unknown names fail here, naming the known ones
+        cases = tuple(Case(n, 20.0, 11 + k) for k, n in enumerate(names))
+    if duration is not None:
+        cases = tuple(Case(c.scenario, duration, c.seed, c.perturb) for c in cases)
+    return cases
+
+
+def _report(label: str, obj: Objective, q: Sequence[float]) -> dict[str, float]:
+    r = mean_r2(obj.costs(np.log10(np.asarray(q, float))))
+    print(f"vdyn tune: {label}: " + ", ".join(f"R² {k} {v:.3f}" for k, v in r.items()),
+          file=sys.stderr, flush=True)
+    return r
+
+
+def tune(kind: str, cases: tuple[Case, ...], config_path: str | None, q0: Sequence[float],
+         maxiter: int, popsize: int, workers: int, polish: int, held_out: bool
+         ) -> dict[str, object]:
+    """Tune one estimator kind; R^2 before/after on the mix (and the held-out cases)."""
+    obj = Objective(kind, cases, config_path)
+    print(f"vdyn tune: {kind} on {len(cases)} cases: "
+          + ", ".join(c.label() for c in cases), file=sys.stderr, flush=True)
+    before = _report(f"{kind} before", obj, q0)
+    q, j = optimise(obj, q0, maxiter, popsize, workers, polish)
+    after = _report(f"{kind} after", obj, q)
+    result: dict[str, object] = {"kind": kind, "process_noise": [float(v) for v in q],
+                                 "cost": j, "r2_before": before, "r2_after": after}
+    if held_out:
+        ho = Objective(kind, HELD_OUT, config_path)
+        result["held_out_before"] = _report(f"{kind} held-out before", ho, q0)
+        result["held_out_after"] = _report(f"{kind} held-out after", ho, q)
+    return result
+
+
+def run_command(args: argparse.Namespace) -> int:
+    cases = _cases(args.scenarios, args.duration)
+    kinds = ("srukf", "ekf") if args.kind == "both" else (args.kind,)
+    results = []
+    for kind in kinds:
+        res = tune(kind, cases, args.config, INITIAL_Q, args.maxiter, args.popsize,
+                   args.workers, args.polish, args.held_out)
+        results.append(res)
+        note = f"kind {kind}, J = {res['cost']:.4f} over {len(cases)} cases"
+        out = Path(args.output)
+        if len(kinds) > 1:
+            out = out.with_name(f"{out.stem}_{kind}{out.suffix}")
+        write_config(out, kind, res["process_noise"], note)  # type: ignore[arg-type]
+        if args.store:
+            write_config(DATA / f"tuned_{kind}.toml", kind, res["process_noise"], note)  # type: ignore[arg-type]
+        print(f"vdyn tune: {kind} process_noise = {_fmt(res['process_noise'])} -> {out}",  # type: ignore[arg-type]
+              file=sys.stderr)
+    if args.json:
+        print(json.dumps(results if len(results) > 1 else results[0], indent=2))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("tune", help="optimise the process noise Q (paper section 5)")
+    p.add_argument("-o", "--output", required=True, help="TOML config to write")
+    p.add_argument("--scenarios", nargs="+", metavar="NAME",
+                   help="tune on these scenarios (default: the built-in mix)")
+    p.add_argument("--kind", choices=("srukf", "ekf", "srukf_xo", "both"), default="srukf")
+    p.add_argument("--config", help="base TOML configuration (vehicle, R)")
+    p.add_argument("--duration", type=float, default=None, help="seconds per case")
+    p.add_argument("--maxiter", type=int, default=12, help="differential-evolution generations")
+    p.add_argument("--popsize", type=int, default=4, help="population per parameter")
+    p.add_argument("--workers", type=int, default=2, help="parallel worker processes")
+    p.add_argument("--polish", type=int, default=60, help="Nelder-Mead evaluations after")
+    p.add_argument("--held-out", action="store_true", help="also score the held-out cases")
+    p.add_argument("--store", action="store_true",
+                   help="also store the result as hil/data/tuned_<kind>.toml")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.set_defaults(func=run_command)
