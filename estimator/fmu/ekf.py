@@ -1,0 +1,133 @@
+"""An EKF on a :class:`~estimator.model.PredictionModel` (an FMU): Jacobians by differences.
+
+The paper's EKF (section 4.2, :class:`estimator.ekf.EKF`) needs the analytic Jacobians of its own
+simplified model (the damper as a fictitious input, no friction). An FMU is a black box, so this
+EKF linearises the model it is given, the full nonlinear quarter car of section 4.1, numerically:
+the transition Jacobian is the central difference of the RK4 step itself, and the measurement
+Jacobian that of h. The 2n perturbed states and the state are stacked, so each is one batched
+model call, like the SR-UKF's sigma points (the same cost per step).
+
+References
+----------
+The paper, sections 4.1 (model), 4.2 (EKF); D. Simon, "Optimal State Estimation", 2006, ch. 13.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+
+from estimator.model import PredictionModel, rk4
+from estimator.params import EstimatorConfig
+from estimator.quarter_car import N_X, Array
+from estimator.srukf import initial_factor
+
+REL_STEP = 1e-6  # difference step per state: REL_STEP * max(|x_j|, SCALE_j)
+SCALE = np.array([0.01, 0.1, 0.01, 0.1, 0.01])  # m, m/s, m, m/s, m: typical magnitudes
+
+
+def _stack(x: Array) -> tuple[Array, Array]:
+    """[x, x + h_j e_j (j < n), x - h_j e_j] (2n+1, n) and the steps h (n,)."""
+    h = REL_STEP * np.maximum(np.abs(x), SCALE)
+    D = np.diag(h)
+    return np.vstack((x, x + D, x - D)), h
+
+
+def _central(F: Array, h: Array) -> tuple[Array, Array]:
+    """f(x) and df/dx from f evaluated on :func:`_stack` points."""
+    n = h.size
+    return F[0], ((F[1:n + 1] - F[n + 1:]) / (2.0 * h[:, None])).T
+
+
+class ModelEKF:
+    """EKF of one corner on any prediction model (e.g. an FMU).
+
+    Parameters
+    ----------
+    model : PredictionModel
+    config : EstimatorConfig
+        Q = diag(process_noise^2), R = diag(measurement_noise^2), P_ini = factor * Q.
+
+    Attributes
+    ----------
+    x, P, S_x (derived), nis, dof, ok : as :class:`estimator.ekf.EKF`.
+
+    Notes
+    -----
+    One step with inputs v, xd_o and the valid subset of y::
+
+        1. X       = [x, x +- h_j e_j]                                  (2n+1 points)
+        2. X^-     = RK4(f, X, v, xd_o, T_s);  x^- = X^-_0,
+           Phi     = (X^-_j+ - X^-_j-) / 2 h_j                          (Jacobian of the step)
+        3. P^-     = Phi P Phi^T + Q
+        4. Y       = h([x^-, x^- +- h_j e_j]);  H = dh/dx [valid]       (eq. 11)
+        5. S       = H P^- H^T + R,  K = P^- H^T S^-1                    (Cholesky solve)
+        6. x       = x^- + K (y - h(x^-))
+        7. P       = (I - K H) P^- (I - K H)^T + K R K^T                 (Joseph form)
+        8. NIS     = nu^T S^-1 nu
+    """
+
+    def __init__(self, model: PredictionModel, config: EstimatorConfig) -> None:
+        self.model = model
+        self.config = config
+        self.Q = np.diag(np.asarray(config.process_noise, dtype=float) ** 2)
+        self.R = np.diag(np.asarray(config.measurement_noise, dtype=float) ** 2)
+        self.P_ini = initial_factor(config) ** 2
+        self.reset()
+
+    def reset(self) -> None:
+        """The safe state: x = 0, P = P_ini."""
+        self.x = np.zeros(N_X)
+        self.P = self.P_ini.copy()
+        self.nis = 0.0
+        self.dof = 0
+        self.ok = True
+
+    @property
+    def S_x(self) -> Array:
+        """Lower Cholesky factor of P (NaN when P is not positive definite)."""
+        try:
+            return np.linalg.cholesky(self.P)
+        except np.linalg.LinAlgError:
+            return np.full((N_X, N_X), np.nan)
+
+    def predict(self, v: float, xd_o: float = 0.0) -> None:
+        """Steps 1-3."""
+        X, h = _stack(self.x)  # 1.
+        X = rk4(self.model, X, v, xd_o, self.config.sample_time,
+                self.config.integration_substeps)  # 2.
+        self.x, Phi = _central(X, h)
+        self.P = Phi @ self.P @ Phi.T + self.Q  # 3. P = Phi P Phi' + Q
+
+    def update(self, y: Array, valid: Array, v: float, xd_o: float = 0.0) -> float:
+        """Steps 4-8; returns the NIS (0 when nothing valid)."""
+        idx = np.flatnonzero(valid)
+        self.dof = idx.size
+        self.nis = 0.0
+        if idx.size == 0:
+            return 0.0
+        X, h = _stack(self.x)
+        y_hat, H = _central(self.model.measurements(X, v, xd_o), h)  # 4.
+        H, y_hat = H[idx], y_hat[idx]
+        R = self.R[np.ix_(idx, idx)]
+        S = H @ self.P @ H.T + R  # 5.
+        try:
+            c = scipy.linalg.cho_factor(S, lower=True)
+        except np.linalg.LinAlgError:
+            self.ok = False
+            return 0.0
+        K = scipy.linalg.cho_solve(c, H @ self.P).T  # K = P H' S^-1
+        nu = np.asarray(y, dtype=float)[idx] - y_hat
+        self.x = self.x + K @ nu  # 6.
+        IKH = np.eye(N_X) - K @ H
+        self.P = IKH @ self.P @ IKH.T + K @ R @ K.T  # 7. Joseph form
+        self.nis = float(nu @ scipy.linalg.cho_solve(c, nu))  # 8.
+        return self.nis
+
+    def step(self, y: Array, valid: Array, v: float, xd_o: float = 0.0) -> float:
+        """predict then update; returns the NIS."""
+        self.predict(v, xd_o)
+        return self.update(y, valid, v, xd_o)
+
+
+__all__ = ["ModelEKF"]

@@ -1,0 +1,92 @@
+"""The EKF with numeric Jacobians on a prediction model (the FMU): equal to a linear KF on a
+linear quarter car, and the FMU-backed EKF equal to the native-backed one."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from estimator import quarter_car as qc
+from estimator.fmu import open_models
+from estimator.fmu.ekf import ModelEKF
+from estimator.model import NativeModel
+from estimator.params import EstimatorConfig, VehicleParams
+
+T_S = 0.004
+
+
+def linear_corner() -> tuple[VehicleParams, np.ndarray, np.ndarray]:
+    """A quarter car without the nonlinear parts (i_b = 0, no friction, linear damper) and its
+    A (5, 5) and C (3, 5) written out by hand from eq. 6 and 11."""
+    c = 1500.0
+    p = VehicleParams(transmission_slope=0.0, friction_force=0.0, damper_velocity=(-1.0, 1.0),
+                      damper_force=(-c, c))
+    i2, v = p.transmission_ratio**2, 15.0
+    kb, cb = p.spring_stiffness * i2, c * i2
+    bv = p.road_beta * v
+    A = np.zeros((5, 5))
+    A[0, 1] = A[2, 3] = 1.0
+    A[1] = np.array([-kb, -cb, kb, cb, 0.0]) / p.body_mass
+    A[3] = np.array([kb, cb, -kb - p.tire_stiffness, -cb - p.tire_damping,
+                     p.tire_stiffness - p.tire_damping * bv]) / p.wheel_mass
+    A[4, 4] = -bv
+    C = np.vstack((A[1], A[3], [p.transmission_ratio, 0.0, -p.transmission_ratio, 0.0, 0.0]))
+    return p, A, C
+
+
+def measurements(p: VehicleParams, n: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    x, u, ys = np.zeros(5), 0.0, []
+    for _ in range(n):
+        u = 0.9 * u + 0.1 * rng.normal(0.0, 0.5)
+        x = qc.rk4_step(x, 15.0, u, p, T_S, substeps=4)
+        ys.append(qc.measurements(x, 15.0, u, p) + rng.normal(0.0, [0.3, 0.2, 0.001]))
+    return np.array(ys)
+
+
+def test_model_ekf_is_the_kalman_filter_on_a_linear_model() -> None:
+    p, A, C = linear_corner()
+    cfg = EstimatorConfig(kind="ekf")
+    hA = T_S * A
+    Phi = np.eye(5) + hA + hA @ hA / 2 + hA @ hA @ hA / 6 + hA @ hA @ hA @ hA / 24  # RK4
+    Q = np.diag(np.asarray(cfg.process_noise) ** 2)
+    R = np.diag(np.asarray(cfg.measurement_noise) ** 2)
+    ekf = ModelEKF(NativeModel(p), cfg)
+    x, P = np.zeros(5), ekf.P.copy()
+    for y in measurements(p, 400, seed=2):
+        ekf.step(y, np.ones(3, dtype=bool), 15.0, 0.0)
+        x, P = Phi @ x, Phi @ P @ Phi.T + Q
+        S = C @ P @ C.T + R
+        K = P @ C.T @ np.linalg.inv(S)
+        x = x + K @ (y - C @ x)
+        P = (np.eye(5) - K @ C) @ P @ (np.eye(5) - K @ C).T + K @ R @ K.T
+        np.testing.assert_allclose(ekf.x, x, rtol=1e-5, atol=1e-7)
+        np.testing.assert_allclose(ekf.P, P, rtol=1e-5, atol=1e-12)
+
+
+def test_fmu_ekf_equals_native_ekf_and_tracks(fmu2: Path) -> None:
+    p = VehicleParams()
+    cfg = EstimatorConfig(kind="ekf")
+    rng = np.random.default_rng(8)
+    (m,) = open_models(fmu2, [p])
+    try:
+        native, fmu = ModelEKF(NativeModel(p), cfg), ModelEKF(m, cfg)
+        x, u, worst, est, truth = np.zeros(5), 0.0, 0.0, [], []
+        valid = np.ones(3, dtype=bool)
+        for _ in range(1000):
+            u = 0.9 * u + 0.1 * rng.normal(0.0, 0.5)  # the road velocity, low-passed
+            x = qc.rk4_step(x, 15.0, u, p, T_S, substeps=4)
+            y = qc.measurements(x, 15.0, u, p) + rng.normal(0.0, [0.3, 0.2, 0.001])
+            native.step(y, valid, 15.0, 0.0)
+            fmu.step(y, valid, 15.0, 0.0)
+            worst = max(worst, float(np.max(np.abs(native.x - fmu.x))),
+                        float(np.max(np.abs(native.P - fmu.P))))
+            est.append(fmu.x[[qc.XD_B, qc.XD_W]])
+            truth.append(x[[qc.XD_B, qc.XD_W]])
+        assert worst <= 1e-9
+        est, truth = np.array(est)[200:], np.array(truth)[200:]
+        for i in range(2):  # body and wheel velocity follow the truth
+            assert np.corrcoef(est[:, i], truth[:, i])[0, 1] > 0.8
+    finally:
+        m.close()
