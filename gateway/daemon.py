@@ -26,47 +26,12 @@ from typing import Any
 import can
 
 from gateway import rt
+from gateway.busio import BUS_ERRORS, close_bus, open_bus
 from gateway.notify import Notifier
 from gateway.publisher import NullPublisher, Publisher, ZenohPublisher
 from vdyn.config import Config, load_config
-from vdyn.errors import ConfigError
 
 log = logging.getLogger("vdyn.gateway")
-
-try:  # the remote client's socket errors are not CanErrors
-    from can_remote.websocket import WebsocketClosed
-    BUS_ERRORS: tuple[type[BaseException], ...] = (can.CanError, OSError, EOFError,
-                                                    AssertionError, WebsocketClosed)
-except ImportError:
-    BUS_ERRORS = (can.CanError, OSError, EOFError, AssertionError)
-
-
-def open_bus(can_table: dict[str, Any]) -> can.BusABC:
-    """``can.Bus(**[can])``; a keyword the interface refuses is a config error."""
-    if can_table.get("interface") not in can.VALID_INTERFACES:
-        raise ConfigError(f'key "can.interface" must be a python-can interface '
-                          f'(one of {", ".join(sorted(can.VALID_INTERFACES))}), not '
-                          f'{can_table.get("interface")!r}', "can.interface")
-    try:
-        return can.Bus(**can_table)
-    except (TypeError, ValueError) as err:
-        raise ConfigError(f'table "can" is refused by python-can: {err}', "can") from err
-
-
-def close_bus(bus: can.BusABC | None, lost: bool) -> None:
-    if bus is None:
-        return
-    sock = getattr(bus, "socket", None)       # remote: unblock shutdown's close handshake
-    if lost and sock is not None:
-        try:
-            sock.shutdown(2)
-        except OSError:
-            pass
-    try:
-        bus.shutdown()
-    except (*BUS_ERRORS, ValueError) as err:
-        log.debug("bus shutdown: %s", err)
-
 
 class Gateway:
     """The loop. ``processor`` is a FrameProcessor (built from ``config`` when None)."""
@@ -86,7 +51,8 @@ class Gateway:
         self.gc = rt.GcPolicy()
         self.bus: can.BusABC | None = None
         self.outages: list[float] = []
-        self.closed_by_time = 0
+        self.closed_by_time = self.lost_cycles = 0
+        self.offset: float | None = None          # bus clock - monotonic clock
         self.last_cycle = self.last_wd = self.last_health = 0.0
         self.started = time.monotonic()
 
@@ -109,6 +75,8 @@ class Gateway:
                     logged = True
             self.stop_event.wait(delay)
             delay = min(2 * delay, self.gw.reconnect_max)
+            if self.offset is not None:   # time goes on: no burst of gap cycles on resume
+                self.lost_cycles += len(self.proc.process([], time.monotonic() + self.offset))
         return False
 
     def bus_lost(self, err: BaseException) -> bool:
@@ -160,21 +128,20 @@ class Gateway:
     def loop(self) -> None:
         # wake at least twice within checks.close_after, so a cycle missing a frame closes
         timeout = min(self.config.estimator.sample_time, self.config.checks.close_after / 2)
-        offset: float | None = None                   # bus clock - monotonic clock
         t_in = latency = 0.0
         while not self.stop_event.is_set():
             try:
                 msg = self.bus.recv(timeout)
                 now = time.monotonic()
                 if msg is not None:    # offset: the most conservative bus - monotonic
-                    t_in = now
-                    offset = min(msg.timestamp - now, offset + 1e-7) if offset is not None \
-                        else msg.timestamp - now
+                    t_in, off = now, self.offset
+                    self.offset = msg.timestamp - now if off is None else \
+                        min(msg.timestamp - now, off + 1e-7)
                     results = self.proc.process([msg], msg.timestamp, latency)
                 else:                  # time moves on: cycles closed without a new frame
                     t_in = now
-                    results = ([] if offset is None else
-                               self.proc.process([], now + offset, latency))
+                    results = ([] if self.offset is None else
+                               self.proc.process([], now + self.offset, latency))
                     self.closed_by_time += len(results)
                 for result in results:
                     for frame in result.frames:
@@ -184,7 +151,6 @@ class Gateway:
             except BUS_ERRORS as err:
                 if not self.bus_lost(err):
                     return
-                offset = None
                 continue
             if results:
                 if not results[-1].synthetic:  # healthy = cycles paced by real input frames
@@ -195,7 +161,7 @@ class Gateway:
 
     def summary(self) -> dict[str, Any]:
         return {"cycles": self.record.count, "latency_us": self.record.summary(),
-                "closed_by_time": self.closed_by_time,
+                "closed_by_time": self.closed_by_time, "lost_cycles": self.lost_cycles,
                 "reconnects": len(self.outages),
                 "outage_s": [round(x, 3) for x in self.outages],
                 "gc_collections": self.gc.collections,

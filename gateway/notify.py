@@ -34,6 +34,7 @@ class Notifier:
         self.watchdog_usec = _watchdog_usec(env)
         if self.address:
             self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+            self._sock.setblocking(False)      # a reader that stalls must not stall a cycle
 
     @property
     def enabled(self) -> bool:

@@ -20,6 +20,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -98,6 +99,8 @@ class Lab:
     def stop_all(self) -> None:
         for proc in reversed(self.children):
             self.stop(proc)
+        if getattr(self, "_notify", None) is not None:
+            self._notify.close()
 
     def start_broker(self, port: int = 0) -> str:
         self.broker = self.start(["broker", "--port", str(port)])
@@ -107,9 +110,11 @@ class Lab:
         self.url = url
         return url
 
-    def write_config(self) -> Path:
-        lines = ["[can]", 'interface = "remote"', f'channel = "{self.url}"',
-                 "preserve_timestamps = true", "[zenoh]"]
+    def write_config(self, can: dict[str, Any] | None = None) -> Path:
+        """The lab's config: the broker's bus (or ``can``, e.g. socketcan vcan0) and Zenoh on
+        a free loopback port."""
+        can = can or {"interface": "remote", "channel": self.url, "preserve_timestamps": True}
+        lines = ["[can]", *(f"{k} = {json.dumps(v)}" for k, v in can.items()), "[zenoh]"]
         if self.zenoh_port is None:
             lines.append("enabled = false")
         else:
@@ -120,29 +125,34 @@ class Lab:
         return self.config
 
     def start_gateway(self, ready_timeout: float = 300.0) -> subprocess.Popen[str]:
-        """Start the gateway and wait for its READY=1 on a notify socket of ours."""
+        """Start the gateway and wait for its READY=1 on a notify socket of ours (read by a
+        thread into :attr:`notes` as long as the lab runs, as systemd would)."""
         path = str(self.workdir / "notify.sock")
-        sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        sock.bind(path)
+        self._notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self._notify.bind(path)
+        self._notify.settimeout(0.2)
+        self.notes: list[str] = []
+        threading.Thread(target=self._read_notes, daemon=True).start()
         env = dict(self.env, NOTIFY_SOCKET=path)
         self.gateway = self.start(["gateway", "--config", str(self.config), "--json"], env=env)
-        self.notes: list[str] = []
         end = time.monotonic() + ready_timeout
-        try:
-            while time.monotonic() < end:
-                sock.settimeout(0.5)
-                try:
-                    self.notes.append(sock.recv(4096).decode())
-                except TimeoutError:
-                    if self.gateway.poll() is not None:
-                        raise HilError("vdyn gateway exited: "
-                                       + self.errors("gateway")) from None
-                    continue
-                if "READY=1" in self.notes[-1].split("\n"):
-                    return self.gateway
-        finally:
-            sock.close()
+        while time.monotonic() < end:
+            if any(n.split("\n")[0] == "READY=1" for n in self.notes):
+                return self.gateway
+            if self.gateway.poll() is not None:
+                raise HilError("vdyn gateway exited: " + self.errors("gateway"))
+            time.sleep(0.05)
         raise HilError(f"vdyn gateway not ready after {ready_timeout} s")
+
+    def _read_notes(self) -> None:
+        sock = self._notify
+        while sock.fileno() >= 0:
+            try:
+                self.notes.append(sock.recv(4096).decode())
+            except TimeoutError:
+                continue
+            except OSError:
+                return
 
     def run_rig(self, scenario: str, duration: float, timeout: float = 300.0) -> dict[str, Any]:
         rig = self.start(["rig", scenario, "--config", str(self.config), "--duration",

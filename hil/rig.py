@@ -9,10 +9,13 @@ receives the VDYN frames; each is mapped to its cycle by its timestamp (the cycl
 
 At the end: R² (paper eq. 15) per corner and signal against the truth, the share of cycles
 answered by four VDYN frames, the gateway latency percentiles read from ``VDYN_STATUS``
-(``ProcTime``), and the missed cycles (sent more than one period late). ``--json`` prints one
-object: ``cycles_sent``, ``estimates_received``, ``r2`` (means over corners), ``r2_corners``,
-``gateway_latency_us`` {p50, p99, max}, ``missed_cycles``, ``answered_share``,
-``invalid_after_convergence``, ``send_late_us`` {p99, max}.
+(``ProcTime``), and the **missed cycles**: deadlines missed on either side of the bus, i.e.
+cycles the rig sent more than one period late (``missed_sends``: the 250 Hz stimulus was not
+kept) plus cycles whose four VDYN frames came back more than one period after the cycle was sent
+(``late_answers``). ``--json`` prints one object: ``cycles_sent``, ``estimates_received``,
+``r2`` (means over corners), ``r2_corners``, ``gateway_latency_us`` {p50, p99, max},
+``missed_cycles``, ``missed_sends``, ``late_answers``, ``response_us`` (rig-measured round trip
+through the bus), ``answered_share``, ``invalid_after_convergence``, ``send_late_us``.
 """
 
 from __future__ import annotations
@@ -50,6 +53,7 @@ class Estimates:
     status: np.ndarray
     latency_us: list[float]
     received: int
+    answer_time: np.ndarray  # (N,) latest arrival (monotonic) of the cycle's VDYN_xx frames
 
     @property
     def answered(self) -> np.ndarray:
@@ -57,9 +61,10 @@ class Estimates:
 
 
 def collect(frames: Iterable[can.Message], base: float, n: int, dt: float,
-            codec: Codec | None = None) -> Estimates:
+            codec: Codec | None = None, arrivals: Sequence[float] | None = None) -> Estimates:
     """Map VDYN frames (timestamp = their cycle's BODY_IMU time on the clock ``base + t``) to
-    cycles 0..n-1 and decode them. Used for the live rig and for a replay's output alike."""
+    cycles 0..n-1 and decode them. Used for the live rig and for a replay's output alike;
+    ``arrivals`` (monotonic receive time of each frame) gives ``answer_time``."""
     codec = codec or Codec()
     ids = {codec.layout(f"VDYN_{c}").frame_id: k for k, c in enumerate(CORNERS)}
     status_id = codec.layout("VDYN_STATUS").frame_id
@@ -67,7 +72,8 @@ def collect(frames: Iterable[can.Message], base: float, n: int, dt: float,
     status = np.full((n, 4), -1, dtype=int)
     latency: list[float] = []
     received = 0
-    for msg in frames:
+    answer = np.full(n, np.nan)
+    for j, msg in enumerate(frames):
         corner = ids.get(msg.arbitration_id)
         k = int(round((msg.timestamp - base) / dt))
         if not 0 <= k < n or (corner is None and msg.arbitration_id != status_id):
@@ -80,7 +86,9 @@ def collect(frames: Iterable[can.Message], base: float, n: int, dt: float,
         for s in SIGNALS:
             values[s][k, corner] = doc[DBC_SIGNALS[s]]
         status[k, corner] = int(doc["Status"])
-    return Estimates(values, status, latency, received)
+        if arrivals is not None:
+            answer[k] = arrivals[j] if np.isnan(answer[k]) else max(answer[k], arrivals[j])
+    return Estimates(values, status, latency, received, answer)
 
 
 def score(truth: Any, t: np.ndarray, est: Estimates, skip: float) -> dict[str, list[float]]:
@@ -107,20 +115,24 @@ class Receiver(threading.Thread):
 
     def __init__(self, bus: can.BusABC) -> None:
         super().__init__(name="rig-receiver", daemon=True)
-        self.bus, self.frames, self.stop = bus, [], threading.Event()
+        self.bus, self.stop = bus, threading.Event()
+        self.frames: list[can.Message] = []
+        self.arrivals: list[float] = []
 
     def run(self) -> None:
         while not self.stop.is_set():
             msg = self.bus.recv(0.05)
             if msg is not None and msg.arbitration_id >= 0x200:
+                self.arrivals.append(time.monotonic())
                 self.frames.append(msg)
 
 
 def play(bus: can.BusABC, cycles: Sequence[Sequence[can.Message]], dt: float,
-         lead: float = 0.1) -> tuple[float, np.ndarray]:
-    """Send each cycle at its absolute deadline; returns the wall-clock base of the stamps and
-    the lateness (s) of every cycle's first send."""
+         lead: float = 0.1) -> tuple[float, np.ndarray, np.ndarray]:
+    """Send each cycle at its absolute deadline; returns the wall-clock base of the stamps,
+    the lateness (s) of every cycle's first send and the monotonic time its last frame went."""
     late = np.zeros(len(cycles))
+    sent = np.zeros(len(cycles))
     t0 = time.monotonic() + lead
     base = time.time() + lead
     for k, frames in enumerate(cycles):
@@ -133,7 +145,8 @@ def play(bus: can.BusABC, cycles: Sequence[Sequence[can.Message]], dt: float,
             bus.send(can.Message(timestamp=base + float(f.timestamp),
                                  arbitration_id=f.arbitration_id, is_extended_id=False,
                                  dlc=f.dlc, data=f.data))
-    return base, late
+        sent[k] = time.monotonic()
+    return base, late, sent
 
 
 def run_rig(scenario: str, config_path: str | None, duration: float, seed: int | None,
@@ -149,16 +162,19 @@ def run_rig(scenario: str, config_path: str | None, duration: float, seed: int |
     gc.freeze()
     sys.setswitchinterval(0.0005)
     try:
-        base, late = play(bus, sim.cycle_frames, dt)
+        base, late, sent = play(bus, sim.cycle_frames, dt)
         time.sleep(0.3)                          # the last cycles' answers
     finally:
         receiver.stop.set()
         receiver.join(2.0)
         bus.shutdown()
         gc.unfreeze()
-    est = collect(receiver.frames, base, len(sim.t), dt)
+    est = collect(receiver.frames, base, len(sim.t), dt, arrivals=receiver.arrivals)
     r2s = score(sim.truth, sim.t, est, skip)
     after = sim.t >= skip
+    response = est.answer_time - sent                  # NaN: not answered
+    missed_sends = int(np.sum(late > dt))
+    late_answers = int(np.sum(response > dt))
     return {"scenario": scenario, "duration_s": float(sim.t[-1] + dt),
             "cycles_sent": len(sim.cycle_frames), "estimates_received": est.received,
             "cycles_answered": int(est.answered.sum()),
@@ -166,7 +182,9 @@ def run_rig(scenario: str, config_path: str | None, duration: float, seed: int |
             "r2": {s: float(np.mean(v)) for s, v in r2s.items()},
             "r2_corners": {s: dict(zip(CORNERS, v, strict=True)) for s, v in r2s.items()},
             "gateway_latency_us": percentiles(est.latency_us),
-            "missed_cycles": int(np.sum(late > dt)),
+            "missed_cycles": missed_sends + late_answers,
+            "missed_sends": missed_sends, "late_answers": late_answers,
+            "response_us": percentiles(list(response[np.isfinite(response)] * 1e6)),
             "send_late_us": {"p99": float(np.percentile(late, 99) * 1e6),
                              "max": float(late.max() * 1e6)},
             "invalid_after_convergence": int(np.sum(est.status[after] == INVALID))}

@@ -1,0 +1,59 @@
+"""Bus I/O for the gateway shell: open ``can.Bus`` from ``[can]``, close a lost bus, and the
+exceptions python-can's interfaces raise when a bus goes away.
+
+``BUS_ERRORS`` is what the shell treats as "bus lost, reconnect": ``can.CanError`` (every
+python-can interface error), ``OSError`` (sockets: SocketCAN ``ENETDOWN``/``ENOBUFS``, the
+remote client's ``ConnectionRefusedError``/``ConnectionResetError``/``BrokenPipeError``),
+``EOFError``, ``AssertionError`` (python-can-remote's handshake checks) and python-can-remote's
+``WebsocketClosed`` (a vanished broker). A ``[can]`` table the interface refuses is a
+configuration error naming ``can``.
+"""
+
+from __future__ import annotations
+
+import logging
+import socket
+from typing import Any
+
+import can
+
+from vdyn.errors import ConfigError
+
+log = logging.getLogger("vdyn.gateway")
+
+try:  # the remote client's socket errors are not CanErrors
+    from can_remote.websocket import WebsocketClosed
+    BUS_ERRORS: tuple[type[BaseException], ...] = (can.CanError, OSError, EOFError,
+                                                    AssertionError, WebsocketClosed)
+except ImportError:
+    BUS_ERRORS = (can.CanError, OSError, EOFError, AssertionError)
+
+
+def open_bus(can_table: dict[str, Any]) -> can.BusABC:
+    """``can.Bus(**[can])``; an unknown interface or a refused keyword is a ConfigError."""
+    if can_table.get("interface") not in can.VALID_INTERFACES:
+        raise ConfigError(f'key "can.interface" must be a python-can interface '
+                          f'(one of {", ".join(sorted(can.VALID_INTERFACES))}), not '
+                          f'{can_table.get("interface")!r}', "can.interface")
+    try:
+        return can.Bus(**can_table)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f'table "can" is refused by python-can: {err}', "can") from err
+
+
+def close_bus(bus: can.BusABC | None, lost: bool) -> None:
+    """Shut a bus down without raising; a lost remote bus gets its socket shut first so the
+    client's close handshake ends at once instead of waiting for a dead broker."""
+    if bus is None:
+        return
+    sock = getattr(bus, "socket", None)
+    if lost and isinstance(sock, socket.socket):
+        try:
+            sock.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+    try:
+        bus.shutdown()
+    except (*BUS_ERRORS, ValueError) as err:
+        log.debug("bus shutdown: %s", err)
+        bus._is_shutdown = True  # noqa: SLF001 - else BusABC.__del__ retries it and prints
