@@ -106,7 +106,10 @@ int qc_get_real(QcData *d, unsigned vr, double *value) {
         return 0;
     }
     if (vr < QC_VR_OUTPUT) { *value = d->u[vr - QC_VR_INPUT]; return 0; }
-    if (vr >= QC_VR_PARAM && vr < QC_VR_PARAM + QC_NP) { *value = d->p[vr - QC_VR_PARAM]; return 0; }
+    if (vr >= QC_VR_PARAM && vr < QC_VR_PARAM + QC_NP) {
+        *value = d->p[vr - QC_VR_PARAM];
+        return 0;
+    }
     if (in_map(vr, QC_VR_DAMPER_V)) { *value = d->damper_v[vr - QC_VR_DAMPER_V]; return 0; }
     if (in_map(vr, QC_VR_DAMPER_F)) { *value = d->damper_f[vr - QC_VR_DAMPER_F]; return 0; }
     return -1;
