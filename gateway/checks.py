@@ -29,7 +29,7 @@ from collections import Counter
 from enum import IntEnum
 
 import can
-from e2e.p01 import E2E_P01_DATAID_BOTH, e2e_p01_check
+from e2e.p01 import e2e_p01_check
 
 from gateway.codec import COUNTER_MODULO, Codec, MessageLayout
 from vdyn.config import ChecksConfig
@@ -72,9 +72,15 @@ FRAME_CAUSE = {
     FrameStatus.UNHEALTHY: "hysteresis",
 }
 SIGNAL_CAUSE = {SignalStatus.OUT_OF_RANGE: "range", SignalStatus.STUCK: "stuck"}
-_USED = (FrameStatus.OK, FrameStatus.OK_SOME_LOST)
-_BAD = (FrameStatus.REPEATED, FrameStatus.WRONG_SEQUENCE, FrameStatus.WRONG_CRC,
-        FrameStatus.WRONG_DLC, FrameStatus.WRONG_FORMAT)
+
+
+def _compile_range_check(ranges: tuple[tuple[float, float], ...]):
+    """``values -> tuple of bool``: each value inside its DBC [minimum, maximum] (generated)."""
+    terms = [f"{lo!r} <= v[{k}] <= {hi!r}" for k, (lo, hi) in enumerate(ranges)]
+    src = f"def _in_range(v):\n    return ({', '.join(terms)},)\n"
+    scope: dict = {}
+    exec(compile(src, "<range check>", "exec"), scope)  # noqa: S102 - generated above
+    return scope["_in_range"]
 
 
 class MessageChecker:
@@ -89,8 +95,10 @@ class MessageChecker:
     """
 
     __slots__ = ("layout", "frame_id", "length", "extended", "timeout", "max_delta",
-                 "max_bad", "stuck_frames", "counts", "last_counter", "bad", "unhealthy", "last_seen",
-                 "last_used", "values", "signal_ok", "_decode", "_ranges", "_moving",
+                 "max_bad", "stuck_frames", "counts", "last_counter", "bad", "unhealthy",
+                 "last_seen",
+                 "last_used", "values", "signal_ok", "_decode", "_ranges", "_moving_idx",
+                 "_in_range",
                  "_last_raw", "_same")
 
     def __init__(self, layout: MessageLayout, codec: Codec, config: ChecksConfig,
@@ -106,8 +114,9 @@ class MessageChecker:
         self.counts = counts
         self._decode = codec.decoder(layout.frame_id)
         self._ranges = tuple((s.minimum, s.maximum) for s in layout.signals)
-        self._moving = tuple(s.name in MOVING_SIGNALS and config.stuck_frames > 0
-                             for s in layout.signals)
+        self._moving_idx = tuple(k for k, s in enumerate(layout.signals)
+                                 if s.name in MOVING_SIGNALS and config.stuck_frames > 0)
+        self._in_range = _compile_range_check(self._ranges)
         n = len(layout.signals)
         self.last_counter: int | None = None
         self.bad = 0
@@ -131,71 +140,77 @@ class MessageChecker:
     def healthy(self) -> bool:
         return not self.unhealthy
 
-    def _frame_status(self, msg: can.Message, t: float) -> FrameStatus:
-        if (msg.is_remote_frame or msg.is_error_frame or msg.is_fd
-                or msg.is_extended_id != self.extended):
-            return FrameStatus.WRONG_FORMAT
-        data = msg.data
-        if len(data) != self.length or msg.dlc != self.length:
-            return FrameStatus.WRONG_DLC
-        if not e2e_p01_check(data if isinstance(data, bytearray) else bytearray(data),
-                             self.frame_id, data_id_mode=E2E_P01_DATAID_BOTH):
-            return FrameStatus.WRONG_CRC
-        counter = data[1] & 0x0F
-        if counter >= COUNTER_MODULO:
-            return FrameStatus.WRONG_SEQUENCE
-        if t - self.last_seen > self.timeout:
-            self.last_counter = None  # lost: start over
-        last, self.last_counter = self.last_counter, counter
-        if last is None:
-            return FrameStatus.INITIAL
-        delta = (counter - last) % COUNTER_MODULO
-        if delta == 0:
-            return FrameStatus.REPEATED
-        if delta > self.max_delta:
-            return FrameStatus.WRONG_SEQUENCE
-        return FrameStatus.OK if delta == 1 else FrameStatus.OK_SOME_LOST
+    def _reject(self, status: FrameStatus, bad: bool) -> FrameStatus:
+        if bad:
+            self.bad = b = min(self.bad + 1, self.max_bad)
+            if b >= self.max_bad:
+                self.unhealthy = True
+        self.counts[FRAME_CAUSE[status]] += 1
+        return status
 
     def check(self, msg: can.Message, t: float) -> FrameStatus:
         """Check one frame received at ``t``; on a used frame, ``values``/``signal_ok`` hold its
-        decoded signals and their per-signal status. Rejections are counted by cause."""
-        status = self._frame_status(msg, t)
-        if status is not FrameStatus.WRONG_FORMAT and status is not FrameStatus.WRONG_DLC:
-            self.last_seen = t
-        if status in _BAD:
-            self.bad = min(self.bad + 1, self.max_bad)
-            if self.bad >= self.max_bad:
-                self.unhealthy = True
-        elif status in _USED:
-            self.bad = max(self.bad - 1, 0)
+        decoded signals and their per-signal status. Rejections are counted by cause.
+        (The hot path of the gateway: one function, no per-signal calls.)"""
+        data = msg.data
+        if (msg.is_remote_frame or msg.is_error_frame or msg.is_fd
+                or msg.is_extended_id != self.extended):
+            return self._reject(FrameStatus.WRONG_FORMAT, True)
+        if len(data) != self.length or msg.dlc != self.length:
+            return self._reject(FrameStatus.WRONG_DLC, True)
+        lost = t - self.last_seen > self.timeout
+        self.last_seen = t
+        # data ID = identifier, mode BOTH (the library's default: keywords cost 0.2 us)
+        if not e2e_p01_check(data if type(data) is bytearray else bytearray(data),
+                             self.frame_id):
+            return self._reject(FrameStatus.WRONG_CRC, True)
+        counter = data[1] & 0x0F
+        if counter >= COUNTER_MODULO:
+            return self._reject(FrameStatus.WRONG_SEQUENCE, True)
+        last = self.last_counter
+        self.last_counter = counter
+        if last is None or lost:  # start, or silent longer than the timeout: start over
+            return self._reject(FrameStatus.INITIAL, False)
+        delta = (counter - last) % COUNTER_MODULO
+        if delta == 0:
+            return self._reject(FrameStatus.REPEATED, True)
+        if delta > self.max_delta:
+            return self._reject(FrameStatus.WRONG_SEQUENCE, True)
+        if self.bad:
+            self.bad -= 1
             if self.unhealthy:
-                if self.bad > 0:
-                    status = FrameStatus.UNHEALTHY
-                else:
-                    self.unhealthy = False
-        if status not in _USED:
-            self.counts[FRAME_CAUSE[status]] += 1
-            return status
+                if self.bad:
+                    return self._reject(FrameStatus.UNHEALTHY, False)
+                self.unhealthy = False
         self.last_used = t
-        self.values = values = self._decode(int.from_bytes(msg.data, "little"))
-        self.signal_ok = tuple(self._signal(k, v) for k, v in enumerate(values))
-        return status
+        self.values = values = self._decode(int.from_bytes(data, "little"))
+        ok = self._in_range(values)
+        if self._moving_idx:
+            ok = self._stuck(values, ok)
+        if False in ok:
+            self._count_signals(values, ok)
+        self.signal_ok = ok
+        return FrameStatus.OK if delta == 1 else FrameStatus.OK_SOME_LOST
 
-    def _signal(self, k: int, value: float) -> bool:
-        lo, hi = self._ranges[k]
-        if self._moving[k]:
-            if value == self._last_raw[k]:
+    def _stuck(self, values: tuple[float, ...], ok: tuple[bool, ...]) -> tuple[bool, ...]:
+        """Stuck-at: ``stuck_frames`` identical values of a moving sensor."""
+        out = None
+        for k in self._moving_idx:
+            if values[k] == self._last_raw[k]:
                 self._same[k] += 1
+                if self._same[k] >= self.stuck_frames - 1 and ok[k]:
+                    out = out or list(ok)
+                    out[k] = False
             else:
                 self._same[k] = 0
-                self._last_raw[k] = value
-        if not lo <= value <= hi:
-            self.counts["range"] += 1
-            return False
-        if self._moving[k] and self._same[k] >= self.stuck_frames - 1:
-            self.counts["stuck"] += 1
-            return False
-        return True
+                self._last_raw[k] = values[k]
+        return ok if out is None else tuple(out)
+
+    def _count_signals(self, values: tuple[float, ...], ok: tuple[bool, ...]) -> None:
+        for k, good in enumerate(ok):
+            if not good:
+                lo, hi = self._ranges[k]
+                self.counts["range" if not lo <= values[k] <= hi else "stuck"] += 1
 
     def signal_status(self, k: int) -> SignalStatus:
         """Status of signal ``k`` of the last used frame."""

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import can
 import cantools
-from e2e.p01 import E2E_P01_DATAID_BOTH, e2e_p01_check, e2e_p01_protect
+from e2e.p01 import e2e_p01_check, e2e_p01_protect
 
 from vdyn.errors import DbcError, GatewayError
 
@@ -214,9 +214,12 @@ class Codec:
 
     def protect(self, frame_id: int, payload: int, length: int) -> bytearray:
         """Payload int to bytes, E2E Profile 1 CRC filled in."""
+        # The library's defaults are data ID mode BOTH and "increment the counter, then CRC";
+        # keyword arguments cost it 0.8 us a call, so the counter goes in one step back.
+        c = payload >> 8 & 0x0F
+        payload ^= (c ^ (c - 1) % COUNTER_MODULO) << 8
         data = bytearray(payload.to_bytes(length, "little"))
-        e2e_p01_protect(data, frame_id, data_id_mode=E2E_P01_DATAID_BOTH,
-                        increment_counter=False)
+        e2e_p01_protect(data, frame_id)  # == data_id_mode=BOTH; counter c-1 -> c (14 -> 0)
         return data
 
     def layout(self, name: str) -> MessageLayout:
@@ -237,10 +240,7 @@ class Codec:
             raw = round((x - s.offset) / s.scale)
             raw = s.raw_min if raw < s.raw_min else s.raw_max if raw > s.raw_max else raw
             v |= (raw & ((1 << s.length) - 1)) << s.start
-        data = bytearray(v.to_bytes(layout.length, "little"))
-        e2e_p01_protect(data, layout.frame_id, data_id_mode=E2E_P01_DATAID_BOTH,
-                        increment_counter=False)
-        return data
+        return self.protect(layout.frame_id, v, layout.length)
 
     def encode(self, name: str, signals: Mapping[str, float], counter: int,
                timestamp: float) -> can.Message:
@@ -283,7 +283,7 @@ class Codec:
     @staticmethod
     def crc_ok(frame_id: int, data: bytes | bytearray) -> bool:
         """E2E Profile 1 CRC check (data ID = identifier, mode BOTH)."""
-        return e2e_p01_check(bytearray(data), frame_id, data_id_mode=E2E_P01_DATAID_BOTH)
+        return e2e_p01_check(bytearray(data), frame_id)  # default data ID mode: BOTH
 
 
 # --- bus load ---------------------------------------------------------------------------------

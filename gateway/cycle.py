@@ -59,6 +59,12 @@ class Cycle:
     data: list = field(default_factory=lambda: [None] * 7)
     rejected: int = 0  # bit i: a frame of input i was rejected while this cycle was open
     received: int = 0  # bit i: a frame of input i arrived (used or not)
+    # set when the cycle closes:
+    timed_out: int = 0  # bit i: input i had no usable frame for its timeout at t
+    imu_silent: bool = False  # no BODY_IMU frame at all for its timeout
+    speed: float = math.nan  # newest valid speed, m/s, and its time
+    speed_t: float = -math.inf
+    gap_reset: bool = False  # a silence longer than max_gap preceded this cycle
 
 
 class Assembler:
@@ -93,6 +99,7 @@ class Assembler:
         self.pending_seen = [-math.inf] * 7  # arrival of the newest pending frame, per input
         self.speed = (math.nan, -math.inf)  # (m/s, time) of the newest used speed
         self.gap_reset = False  # set when a silence longer than max_gap passed
+        self._due = math.inf
         self.stats = Counter()
 
     # --- time -------------------------------------------------------------------------------
@@ -106,13 +113,25 @@ class Assembler:
             return out
         self.clock = t
         silent_until = self.last_frame + self.cfg.max_gap
+        if t < self._due and t <= silent_until:
+            return out  # nothing falls due (the common case: checked per frame)
         self._fill(min(t, silent_until), out)
         if t > silent_until and self.last_t is not None:
             if self.open is not None:
                 out.append(self._close())
             self.last_t = None
             self.gap_reset = True
+            self._update_due()
         return out
+
+    def _update_due(self) -> None:
+        """The next time at which :meth:`advance` has work (close or open a cycle)."""
+        if self.open is not None:
+            self._due = self.open.t + self.cfg.close_after
+        elif self.last_t is not None:
+            self._due = self.last_t + self.period + self.cfg.imu_grace
+        else:
+            self._due = math.inf
 
     def _fill(self, t: float, out: list[Cycle]) -> None:
         while True:
@@ -143,6 +162,7 @@ class Assembler:
         self.last_frame = t
         if self.last_t is None and self.open is None:
             self.last_t = t - self.period  # anchor the grid: an IMU is expected at t
+            self._update_due()
         entry = self.checkers.get(msg.arbitration_id)
         if entry is None:
             self.stats["ignored" if msg.arbitration_id in self.own_ids else "unknown_id"] += 1
@@ -241,6 +261,7 @@ class Assembler:
         self.pending_rejected = 0
         self.open = cyc
         self.last_t = t
+        self._update_due()
 
     def _complete(self) -> bool:
         """Every expected input arrived (used or rejected): the IMU unless the cycle was opened
@@ -256,8 +277,20 @@ class Assembler:
         return True
 
     def _close(self) -> Cycle:
+        """Close the open cycle, with the facts the estimate needs from the checks' state at
+        its time (so the cycle alone determines the outputs)."""
         cyc = self.open
         self.open = None
+        t = cyc.t
+        timed_out = 0
+        for i, chk in enumerate(self.by_index):
+            if chk.timed_out(t):
+                timed_out |= 1 << i
+        cyc.timed_out = timed_out
+        cyc.imu_silent = self.by_index[IMU].silent(t)
+        cyc.speed, cyc.speed_t = self.speed
+        cyc.gap_reset, self.gap_reset = self.gap_reset, False
+        self._update_due()
         return cyc
 
 

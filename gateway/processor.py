@@ -13,7 +13,7 @@ results, whatever the batching of the frames. :class:`FrameProcessor` wraps the 
 shells (BRIEF interface 3). Cycle formation is in :mod:`gateway.cycle`, checks in
 :mod:`gateway.checks`.
 
-Per closed cycle (:func:`_estimate`):
+Per closed cycle (:func:`estimate`):
 
 1. body acceleration at each corner from the IMU (DESIGN.md section 3 axes)::
 
@@ -163,16 +163,16 @@ def process(state: ProcessorState, frames: Sequence[can.Message], now: float,
     state.counters["frames_in"] += len(frames)
     for msg in frames:
         for cyc in asm.feed(msg):
-            results.append(_estimate(state, cyc, latency_us))
+            results.append(estimate(state, cyc, latency_us))
     for cyc in asm.advance(now):
-        results.append(_estimate(state, cyc, latency_us))
+        results.append(estimate(state, cyc, latency_us))
     return state, results
 
 
 def flush(state: ProcessorState, latency_us: float = 0.0
           ) -> tuple[ProcessorState, list[CycleResult]]:
     """Process the open cycle as it is (end of a log); replay calls it once at the end."""
-    return state, [_estimate(state, cyc, latency_us) for cyc in state.assembler.flush()]
+    return state, [estimate(state, cyc, latency_us) for cyc in state.assembler.flush()]
 
 
 # --- one cycle --------------------------------------------------------------------------------
@@ -250,19 +250,17 @@ def _obstacle(state: ProcessorState, cyc: Cycle) -> tuple[list[float], bool]:
 _NO_OBSTACLE = [0.0] * 4
 
 
-def _estimate(state: ProcessorState, cyc: Cycle, latency_us: float) -> CycleResult:
+def estimate(state: ProcessorState, cyc: Cycle, latency_us: float) -> CycleResult:
     cfg = state.config
     checks = cfg.checks
     asm = state.assembler
-    if asm.gap_reset:
-        asm.gap_reset = False
+    if cyc.gap_reset:
         state.bank.reset()
         state.rate_prev = None
         state.counters["gap_resets"] += 1
     y, valid, wheel_ok, imu_ok, bad_signal = _measurements(state, cyc)
-    speed, t_speed = asm.speed
-    fallback = not cyc.t - t_speed <= checks.speed_hold
-    v = checks.fallback_speed if fallback else speed
+    fallback = not cyc.t - cyc.speed_t <= checks.speed_hold
+    v = checks.fallback_speed if fallback else cyc.speed
     xd_o, obstacle_ok = _obstacle(state, cyc) if asm.use_obstacle else (_NO_OBSTACLE, True)
     out = state.bank.step(np.array(y), np.array(valid), v, np.array(xd_o))
 
@@ -278,12 +276,11 @@ def _estimate(state: ProcessorState, cyc: Cycle, latency_us: float) -> CycleResu
     for c in WHEEL:
         if common_problem or not wheel_ok[c]:
             last_problem[c] = k
-        if (reset[c] or not converged[c] or not finite[c]
-                or asm.by_index[c].timed_out(cyc.t)):
+        if reset[c] or not converged[c] or not finite[c] or cyc.timed_out >> c & 1:
             status[c] = CornerStatus.INVALID
         elif k - last_problem[c] < checks.recover_cycles:
             status[c] = CornerStatus.DEGRADED
-    limp = cyc.synthetic or asm.by_index[IMU].silent(cyc.t)
+    limp = cyc.synthetic or cyc.imu_silent
     mode = (Mode.LIMP if limp else Mode.STARTUP if not all(converged)
             else Mode.DEGRADED if any(status) else Mode.NORMAL)
     frames = _encode(state, cyc, out, status, mode, fallback, bad_signal, latency_us)
@@ -319,7 +316,7 @@ def _encode(state: ProcessorState, cyc: Cycle, out, status: list[int], mode: Mod
             missing |= 1 << i
     if asm.use_obstacle and data[OBSTACLE] is None:
         missing |= 1 << OBSTACLE
-    if asm.by_index[SPEED].timed_out(t):
+    if cyc.timed_out >> SPEED & 1:
         missing |= 1 << SPEED
     reset = out.reset.tolist()
     reset_mask = reset[0] | reset[1] << 1 | reset[2] << 2 | reset[3] << 3
@@ -371,4 +368,4 @@ class FrameProcessor:
 
 
 __all__ = ["FrameProcessor", "CycleResult", "CornerStatus", "Mode", "ProcessorState",
-           "new_state", "process", "flush", "default_backend", "CORNER_MESSAGES"]
+           "new_state", "process", "flush", "estimate", "default_backend", "CORNER_MESSAGES"]

@@ -10,6 +10,8 @@ BODY_IMU time on the input's clock; ``--all`` interleaves the input frames by ti
 from __future__ import annotations
 
 import argparse
+import multiprocessing
+import os
 import sys
 import time
 from collections.abc import Callable, Iterable, Iterator
@@ -19,8 +21,9 @@ from pathlib import Path
 import can
 
 from gateway.logio import open_writer, read_log
-from gateway.processor import FrameProcessor
+from gateway.processor import FrameProcessor, estimate, new_state
 from vdyn.config import Config, load_config
+from vdyn.errors import LogFormatError, VdynError
 
 CHUNK = 2048  # frames per process() call (the result does not depend on it)
 
@@ -94,6 +97,91 @@ def replay(input_path: str | Path, output_path: str | Path, config: Config,
     return ReplaySummary(proc.stats, t_last - t_start, time.perf_counter() - wall0)
 
 
+# --- two processes: reading + checks + cycle formation | estimation + encoding + writing ----
+
+BATCH = 512  # cycles per message between the two processes
+
+
+def _assemble(input_path: str, config: Config, conn) -> None:
+    """Child process: read the log, check the frames, form the cycles (the processor's
+    :class:`~gateway.cycle.Assembler`, exactly as :func:`~gateway.processor.process` drives
+    it), and send the closed cycles in order; then the counters, or the error."""
+    try:
+        state = new_state(config, backend="numpy")  # the bank is not stepped here
+        asm = state.assembler
+        batch: list = []
+        n_in = 0
+        for msg in read_log(input_path):
+            n_in += 1
+            batch.extend(asm.feed(msg))
+            if len(batch) >= BATCH:
+                conn.send(("cycles", batch, msg.timestamp))
+                batch = []
+        batch.extend(asm.flush())
+        conn.send(("cycles", batch, asm.clock))
+        conn.send(("end", (n_in, asm.counts, asm.stats), None))
+    except VdynError as err:
+        conn.send(("error", err, None))
+    except Exception as err:  # noqa: BLE001 - reported, never a traceback on the console
+        conn.send(("error", LogFormatError(f"{input_path}: {type(err).__name__}: {err}"),
+                   None))
+    finally:
+        conn.close()
+
+
+def replay_parallel(input_path: str | Path, output_path: str | Path, config: Config,
+                    backend: str | None = None,
+                    progress: Callable[[float, int], None] | None = None) -> ReplaySummary:
+    """:func:`replay` on two cores (without ``--all``): the same steps in the same order, so the
+    output is bit-identical to the one-process run (tested)."""
+    ctx = multiprocessing.get_context("fork")
+    recv, send = ctx.Pipe(duplex=False)
+    child = ctx.Process(target=_assemble, args=(str(input_path), config, send), daemon=True)
+    child.start()
+    send.close()
+    writer = None
+    try:
+        state = new_state(config, backend=backend)
+        state.bank.warm_up()
+        wall0 = time.perf_counter()
+        t_first = None
+        t_last = 0.0
+        while True:
+            try:
+                kind, payload, t = recv.recv()
+            except EOFError:
+                raise LogFormatError(f"{input_path}: the reader stopped unexpectedly") from None
+            if kind == "error":
+                raise payload
+            if kind == "end":
+                n_in, counts, stats = payload
+                break
+            if writer is None:
+                writer = open_writer(output_path)
+            for cyc in payload:
+                if t_first is None:
+                    t_first = cyc.t
+                for m in estimate(state, cyc, 0.0).frames:
+                    writer.on_message_received(m)
+            t_last = max(t_last, t)
+            if progress is not None and t_first is not None:
+                progress(t_last - t_first, state.counters["cycles"])
+        if writer is None:
+            writer = open_writer(output_path)
+    finally:
+        if writer is not None:
+            writer.stop()
+        child.join(timeout=10)
+        if child.is_alive():
+            child.terminate()
+            child.join()
+    state.counters["frames_in"] = n_in
+    state.assembler.counts.update(counts)
+    state.assembler.stats.update(stats)
+    span = t_last - (t_first if t_first is not None else t_last)
+    return ReplaySummary(state.stats, span, time.perf_counter() - wall0)
+
+
 def _prepend(first: can.Message, rest: Iterator[can.Message]) -> Iterator[can.Message]:
     yield first
     yield from rest
@@ -131,8 +219,13 @@ def _progress_printer() -> Callable[[float, int], None]:
 
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.config)
-    summary = replay(args.input, args.output, config, copy_input=args.all,
-                     backend=args.backend, progress=_progress_printer())
+    jobs = args.jobs if args.jobs else min(2, os.cpu_count() or 1)
+    if jobs >= 2 and not args.all:
+        summary = replay_parallel(args.input, args.output, config, backend=args.backend,
+                                  progress=_progress_printer())
+    else:
+        summary = replay(args.input, args.output, config, copy_input=args.all,
+                         backend=args.backend, progress=_progress_printer())
     print(f"vdyn replay: {args.input} -> {args.output}")
     for line in summary.lines():
         print(f"  {line}")
@@ -148,7 +241,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--all", action="store_true", help="also copy the input frames")
     p.add_argument("--backend", choices=("numba", "numpy"), default=None,
                    help="estimator bank backend (default: numba when available)")
+    p.add_argument("--jobs", type=int, choices=(1, 2), default=0,
+                   help="1: one process; 2: read+check+cycles and estimate+write in two "
+                        "processes (same output; default 2 on a multi-core machine)")
     p.set_defaults(func=run)
 
 
-__all__ = ["replay", "ReplaySummary", "register", "run"]
+__all__ = ["replay", "replay_parallel", "ReplaySummary", "register", "run"]

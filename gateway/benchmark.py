@@ -1,0 +1,128 @@
+"""``vdyn bench`` section "bus": replay speed, bus load, codec speed against cantools.
+
+Figures (all measured in this run; the machine is shared, so the ratios are what compare):
+
+- ``replay_x_realtime``: seconds of log per second of ``vdyn replay`` (four corners, BODY_IMU,
+  OBSTACLE, VEHICLE_SPEED; start-up excluded) for a generated candump ``.log`` (60 s, 20 s with
+  ``--quick``); ``replay_x_realtime_blf`` the same log as BLF;
+- ``replay_us_per_cycle`` and its parts: reading, the frame processor, the estimator bank alone,
+  writing;
+- ``bus_load_percent``: the DBC at its cycle times, worst-case bit stuffing, 1 Mbit/s;
+- ``decode_us_per_frame`` (compiled layouts) vs ``cantools_decode_us_per_frame``
+  (``Database.decode_message``), and the same for encoding.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import cantools
+import numpy as np
+
+from gateway.codec import DEFAULT_DBC, Codec, bus_load
+from gateway.logio import open_writer, read_log
+from gateway.processor import FrameProcessor
+from gateway.replay import replay
+from gateway.synthetic import generate
+from vdyn.config import Config
+
+
+def _best(fn, repeat: int) -> float:
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def _codec_figures(frames, repeat: int) -> dict[str, float]:
+    codec = Codec()
+    db = cantools.database.load_file(str(DEFAULT_DBC))
+    sample = frames[:3000]
+    pairs = [(m.arbitration_id, bytes(m.data)) for m in sample]
+    decoders = {i: codec.decoder(i) for i, _ in pairs}
+    n = len(pairs)
+    ours = _best(lambda: [decoders[i](int.from_bytes(d, "little")) for i, d in pairs], repeat)
+    theirs = _best(lambda: [db.decode_message(i, d) for i, d in pairs], repeat)
+    decoded = [(codec.by_id[i].name, codec.decode(m)) for (i, _), m in zip(pairs, sample,
+                                                                          strict=True)]
+    values = [(name, {k: v for k, v in d.items() if k not in ("CRC", "Counter")}, d["Counter"])
+              for name, d in decoded]
+    enc = _best(lambda: [codec.encode(nm, v, c, 0.0) for nm, v, c in values], repeat)
+    full = [(db.get_message_by_name(nm), dict(v, CRC=0, Counter=c)) for nm, v, c in values]
+    enc_ref = _best(lambda: [m.encode(v) for m, v in full], repeat)
+    return {"decode_us_per_frame": ours / n * 1e6,
+            "cantools_decode_us_per_frame": theirs / n * 1e6,
+            "decode_speedup_vs_cantools": theirs / ours,
+            "encode_us_per_frame": enc / n * 1e6,
+            "cantools_encode_us_per_frame": enc_ref / n * 1e6,
+            "encode_speedup_vs_cantools": enc_ref / enc}
+
+
+def _parts(path: Path, cycles: int) -> dict[str, float]:
+    t0 = time.perf_counter()
+    frames = list(read_log(path))
+    t_read = time.perf_counter() - t0
+    proc = FrameProcessor(Config())
+    proc.warm_up()
+    t0 = time.perf_counter()
+    results = proc.process(frames, frames[-1].timestamp) + proc.flush()
+    t_proc = time.perf_counter() - t0
+    bank = FrameProcessor(Config()).state.bank
+    bank.warm_up()
+    y = np.zeros((4, 3))
+    valid = np.ones((4, 3), dtype=bool)
+    xd_o = np.zeros(4)
+    n = min(cycles, 5000)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        bank.step(y, valid, 20.0, xd_o)
+    t_bank = (time.perf_counter() - t0) / n
+    out = [m for r in results for m in r.frames]
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        w = open_writer(Path(tmp) / "o.log")
+        for m in out:
+            w.on_message_received(m)
+        w.stop()
+        t_write = time.perf_counter() - t0
+    c = len(results)
+    return {"read_us_per_cycle": t_read / c * 1e6,
+            "processor_us_per_cycle": t_proc / c * 1e6,
+            "bank_us_per_step": t_bank * 1e6,
+            "write_us_per_cycle": t_write / c * 1e6}
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    quick = bool(getattr(args, "quick", False))
+    duration = 20.0 if quick else 60.0
+    run_ = generate(duration, seed=1)
+    out: dict[str, Any] = {"bus_load_percent": 100.0 * bus_load()}
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp) / "in.log"
+        w = open_writer(src)
+        for m in run_.frames:
+            w.on_message_received(m)
+        w.stop()
+        blf = Path(tmp) / "in.blf"
+        w = open_writer(blf)
+        for m in run_.frames:
+            w.on_message_received(m)
+        w.stop()
+        s = replay(src, Path(tmp) / "out.log", Config())
+        out["replay_log_seconds"] = s.log_span
+        out["replay_x_realtime"] = s.log_span / s.wall
+        out["replay_us_per_cycle"] = s.wall / s.stats["cycles"] * 1e6
+        s_blf = replay(blf, Path(tmp) / "out.blf", Config())
+        out["replay_x_realtime_blf"] = s_blf.log_span / s_blf.wall
+        out.update(_parts(src, s.stats["cycles"]))
+    out.update(_codec_figures(run_.frames, 3 if quick else 7))
+    return {k: round(v, 3) if isinstance(v, float) else v for k, v in out.items()}
+
+
+__all__ = ["run"]
