@@ -153,3 +153,24 @@ def test_cli_exit_code_in_a_real_process(tmp_path):
                            str(tmp_path / "o.log")], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert "x.asc: not a CAN log" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_two_process_replay_is_bit_identical_to_one(tmp_path):
+    from gateway.replay import replay_parallel
+
+    a, b = tmp_path / "one.log", tmp_path / "two.log"
+    s1 = replay(GOLDEN_IN, a, Config())
+    s2 = replay_parallel(GOLDEN_IN, b, Config())
+    assert a.read_bytes() == b.read_bytes()
+    assert s1.stats == s2.stats
+
+
+def test_two_process_replay_reports_bad_logs(tmp_path):
+    from gateway.replay import replay_parallel
+    from vdyn.errors import LogFormatError
+
+    bad = tmp_path / "bad.asc"
+    bad.write_text("nothing here\n")
+    with pytest.raises(LogFormatError, match="bad.asc: not a CAN log"):
+        replay_parallel(bad, tmp_path / "o.log", Config())
+    assert not (tmp_path / "o.log").exists()
