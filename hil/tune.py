@@ -62,9 +62,11 @@ class Case:
 
 
 TUNING_MIX = (
-    Case("iso-a-30", 20.0, 11), Case("iso-c-15", 20.0, 12, 0.1), Case("iso-b-10", 20.0, 13, 0.1),
-    Case("iso-d-10", 20.0, 14), Case("qc-iso-b-20", 20.0, 15), Case("eq7-b-20", 20.0, 16, 0.1),
-    Case("sweep", 30.0, 17), Case("sweep-roll", 30.0, 18, 0.1),
+    Case("iso-a-30", 10.0, 11), Case("iso-c-15", 10.0, 12, 0.1), Case("iso-b-10", 10.0, 13, 0.1),
+    Case("iso-d-10", 10.0, 14), Case("qc-iso-b-20", 10.0, 15), Case("eq7-b-20", 10.0, 16, 0.1),
+    Case("bump-both-8", 10.0, 19, 0.1), Case("pothole-right-10", 10.0, 20),
+    Case("curb-left-5", 10.0, 21, 0.1),
+    Case("sweep", 15.0, 17), Case("sweep-roll", 15.0, 18, 0.1),
 )
 HELD_OUT = (
     Case("iso-b-20", 30.0, 101), Case("iso-b-30", 30.0, 102, 0.1), Case("iso-e-5", 30.0, 103),
@@ -251,10 +253,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--kind", choices=("srukf", "ekf", "srukf_xo", "both"), default="srukf")
     p.add_argument("--config", help="base TOML configuration (vehicle, R)")
     p.add_argument("--duration", type=float, default=None, help="seconds per case")
-    p.add_argument("--maxiter", type=int, default=12, help="differential-evolution generations")
-    p.add_argument("--popsize", type=int, default=4, help="population per parameter")
+    p.add_argument("--maxiter", type=int, default=8, help="differential-evolution generations")
+    p.add_argument("--popsize", type=int, default=3, help="population per parameter")
     p.add_argument("--workers", type=int, default=2, help="parallel worker processes")
-    p.add_argument("--polish", type=int, default=60, help="Nelder-Mead evaluations after")
+    p.add_argument("--polish", type=int, default=30, help="Nelder-Mead evaluations after")
     p.add_argument("--held-out", action="store_true", help="also score the held-out cases")
     p.add_argument("--store", action="store_true",
                    help="also store the result as hil/data/tuned_<kind>.toml")
