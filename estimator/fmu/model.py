@@ -3,10 +3,11 @@ evaluates the continuous-time right-hand side and the outputs through FMI Model 
 
 One :class:`FmuModel` is one FMU instance = one corner. FMPy instantiates and initialises it
 (parameters from the corner's :class:`~estimator.params.VehicleParams`); the per-call path then
-bypasses FMPy's wrappers and calls the FMI functions through ctypes directly, with the value
-references and the input buffer preallocated, and the sigma points' rows passed by address::
+bypasses FMPy's wrappers: the FMI functions are called by address, with the value references
+and the input buffer preallocated and the sigma points' rows passed by address, in a numba loop
+(:mod:`estimator.fmu.fastcall`) or, as the reference, a ctypes loop::
 
-    per call:   SetReal(v, xd_o)                                 (once, inputs held)
+    per call:   SetReal(v, xd_o)                                 (only when they changed)
     per row:    SetContinuousStates(x_i); GetDerivatives(dx_i)   (derivatives)
                 SetContinuousStates(x_i); GetReal(acc_b, acc_w, z_d)   (measurements)
 
@@ -28,6 +29,11 @@ from fmpy.fmi2 import (
 
 from estimator.fmu import contract as C
 from estimator.fmu.loader import FmuSpec
+
+try:
+    from estimator.fmu.fastcall import eval_rows
+except ImportError:  # numba missing: the ctypes loop does the same
+    eval_rows = None
 from estimator.params import VehicleParams
 from estimator.quarter_car import N_X, Array
 from vdyn.errors import FmuError
@@ -87,9 +93,13 @@ class FmuModel:
         Set as the FMU's parameters before initialisation (the ``[vehicle]`` table).
     instance_name : str
         The FMI instance name (the corner, e.g. "FL").
+    compiled : bool
+        Run the per-row FMI calls in the numba loop of :mod:`estimator.fmu.fastcall` (default;
+        ~5x less overhead); False keeps the ctypes reference loop. Same results.
     """
 
-    def __init__(self, spec: FmuSpec, params: VehicleParams, instance_name: str = "vdyn") -> None:
+    def __init__(self, spec: FmuSpec, params: VehicleParams, instance_name: str = "vdyn",
+                 compiled: bool = True) -> None:
         if len(params.damper_velocity) > spec.max_points:
             raise FmuError(f"{spec.path}: the damper map has {len(params.damper_velocity)} "
                            f"points, the FMU at most {spec.max_points}")
@@ -105,6 +115,7 @@ class FmuModel:
         self._last_u: tuple[float, float] | None = None
         self.log = FmuLog()
         self._fmu = self._instantiate()
+        self._fast = self._addresses() if compiled and eval_rows is not None else None
 
     # -- set-up (through FMPy) ---------------------------------------------------------------
 
@@ -153,6 +164,11 @@ class FmuModel:
         self._set_real = _raw(fmu.dll, "fmi2SetReal", [_P, _P, _N, _P])
         self._get_real = _raw(fmu.dll, "fmi2GetReal", [_P, _P, _N, _P])
 
+    def _addresses(self) -> tuple[int, int, int]:
+        """The raw functions' addresses for the compiled loop."""
+        return tuple(ctypes.cast(f, ctypes.c_void_p).value  # type: ignore[return-value]
+                     for f in (self._set_x, self._get_der, self._get_real))
+
     # -- the PredictionModel -----------------------------------------------------------------
 
     def _inputs(self, v: float, xd_o: float) -> None:
@@ -179,24 +195,34 @@ class FmuModel:
                                   else x.reshape(-1, N_X)[:, self._perm])
         out = np.empty((xs.shape[0], width))
         self._inputs(float(v), float(xd_o))
-        c, set_x, n = self._c, self._set_x, xs.shape[0]
-        xa, oa, sx, so = xs.ctypes.data, out.ctypes.data, 8 * N_X, 8 * width
-        bad = 0
-        if vr is None:
-            get_der = self._get_der
-            for i in range(n):
-                bad |= set_x(c, xa + sx * i, N_X) | get_der(c, oa + so * i, N_X)
-        elif self._fmi3:
-            get, a = self._get_real, ctypes.addressof(vr)
-            for i in range(n):
-                bad |= set_x(c, xa + sx * i, N_X) | get(c, a, width, oa + so * i, width)
+        xa, oa, n = xs.ctypes.data, out.ctypes.data, xs.shape[0]
+        a = 0 if vr is None else ctypes.addressof(vr)
+        kind = 0 if vr is None else (2 if self._fmi3 else 1)
+        if self._fast is not None:
+            set_x, get_der, get_real = self._fast
+            bad = eval_rows(set_x, get_der if vr is None else get_real, self._c, xa, n, N_X, oa,
+                            width, a, kind)
         else:
-            get, a = self._get_real, ctypes.addressof(vr)
-            for i in range(n):
-                bad |= set_x(c, xa + sx * i, N_X) | get(c, a, width, oa + so * i)
+            bad = self._loop(xa, n, oa, width, a, kind)
         if bad & ~1:
             self._check(max(2, bad), "GetDerivatives" if vr is None else "GetReal")
         return out.reshape(x.shape[:-1] + (width,))
+
+    def _loop(self, xa: int, n: int, oa: int, width: int, a: int, kind: int) -> int:
+        """The reference loop in ctypes (what :func:`fastcall.eval_rows` compiles)."""
+        c, set_x, get = self._c, self._set_x, self._get_der if kind == 0 else self._get_real
+        sx, so = 8 * N_X, 8 * width
+        bad = 0
+        if kind == 0:
+            for i in range(n):
+                bad |= set_x(c, xa + sx * i, N_X) | get(c, oa + so * i, N_X)
+        elif kind == 2:
+            for i in range(n):
+                bad |= set_x(c, xa + sx * i, N_X) | get(c, a, width, oa + so * i, width)
+        else:
+            for i in range(n):
+                bad |= set_x(c, xa + sx * i, N_X) | get(c, a, width, oa + so * i)
+        return bad
 
     def derivatives(self, x: Array, v: float, xd_o: float) -> Array:
         """dx/dt at every row of ``x`` (..., 5) (paper eq. 6/12), via GetDerivatives."""

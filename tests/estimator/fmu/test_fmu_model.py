@@ -227,3 +227,21 @@ def test_foreign_state_order_is_mapped(tmp_path: Path) -> None:
                                       native.measurements(X, 12.0, 0.2))
     finally:
         m.close()
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_compiled_loop_equals_ctypes_loop(fmu2: Path, fmu3: Path, version: int) -> None:
+    """The numba loop of fastcall.py and the ctypes reference loop give the same numbers."""
+    spec = open_fmu(fmu2 if version == 2 else fmu3)
+    fast, ref = FmuModel(spec, VehicleParams(), "fast"), FmuModel(spec, VehicleParams(), "ref",
+                                                                   compiled=False)
+    try:
+        assert fast._fast is not None and ref._fast is None
+        X = np.random.default_rng(6).normal(size=(3, 11, 5)) * SCALE
+        for v, u in ((0.0, 0.0), (25.0, -0.4)):
+            np.testing.assert_array_equal(fast.derivatives(X, v, u), ref.derivatives(X, v, u))
+            np.testing.assert_array_equal(fast.measurements(X, v, u), ref.measurements(X, v, u))
+            np.testing.assert_array_equal(fast.tire_force(X, v, u), ref.tire_force(X, v, u))
+    finally:
+        fast.close()
+        ref.close()
