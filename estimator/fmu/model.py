@@ -190,6 +190,8 @@ class FmuModel:
     def _rows(self, x: Array, v: float, xd_o: float, vr: Any, width: int) -> Array:
         """SetContinuousStates for every row of ``x`` (..., 5), then GetDerivatives
         (``vr`` None) or GetReal of the ``width`` value references ``vr``."""
+        if self._fmu is None:
+            raise FmuError(f"{self.spec.path}: instance {self.name} is closed")
         x = np.asarray(x, dtype=float)
         xs = np.ascontiguousarray(x.reshape(-1, N_X) if self._perm is None
                                   else x.reshape(-1, N_X)[:, self._perm])

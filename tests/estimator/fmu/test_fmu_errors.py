@@ -171,3 +171,11 @@ def test_config_path_and_cli_report_one_line(tmp_path: Path,
     assert main(["fmu", "check", str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert err.startswith("vdyn fmu: error: ") and str(bad) in err
+
+
+def test_a_closed_model_refuses_calls(fmu2: Path) -> None:
+    m = FmuModel(open_fmu(fmu2), VehicleParams(), "FL")
+    m.close()
+    m.close()  # idempotent
+    with pytest.raises(FmuError, match="instance FL is closed"):
+        m.derivatives([0.0] * 5, 10.0, 0.0)
