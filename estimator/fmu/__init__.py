@@ -42,6 +42,12 @@ def open_models(path: str | Path, corners: Sequence[VehicleParams]) -> list[Any]
     from estimator.fmu.model import FmuModel
 
     spec = open_fmu(path)
+    if spec.once_per_process and len(corners) > 1:
+        from vdyn.errors import FmuError
+
+        raise FmuError(f"{spec.path}: the FMU can be instantiated only once per process "
+                       f"(canBeInstantiatedOnlyOncePerProcess); vdyn needs one instance per "
+                       f"corner ({len(corners)})")
     names = CORNERS if len(corners) == len(CORNERS) else [f"corner{k}" for k in
                                                           range(len(corners))]
     return [FmuModel(spec, p, name) for p, name in zip(corners, names, strict=True)]

@@ -50,6 +50,7 @@ class FmuSpec:
     vr_states: tuple[int, ...]
     vr_derivatives: tuple[int, ...]
     damper_array: int = 0  # 0: scalars damper_velocity[k]; N: one FMI 3 array of N elements
+    once_per_process: bool = False  # canBeInstantiatedOnlyOncePerProcess
 
     @property
     def max_points(self) -> int:
@@ -188,7 +189,8 @@ def _check_variables(path: Path, md: ModelDescription, version: int) -> dict[str
                 vr_inputs=tuple(inputs), vr_outputs=tuple(outputs), vr_params=tuple(params),
                 vr_n_points=n.valueReference, vr_damper_v=tuple(dv), vr_damper_f=tuple(df),
                 provides_directional_derivative=bool(me.providesDirectionalDerivative),
-                vr_states=tuple(vr_x), vr_derivatives=tuple(vr_der), damper_array=nv)
+                vr_states=tuple(vr_x), vr_derivatives=tuple(vr_der), damper_array=nv,
+                once_per_process=bool(me.canBeInstantiatedOnlyOncePerProcess))
 
 
 def _extract(path: Path) -> Path:

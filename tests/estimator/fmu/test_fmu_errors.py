@@ -179,3 +179,23 @@ def test_a_closed_model_refuses_calls(fmu2: Path) -> None:
     m.close()  # idempotent
     with pytest.raises(FmuError, match="instance FL is closed"):
         m.derivatives([0.0] * 5, 10.0, 0.0)
+
+
+def test_a_binary_that_does_not_load(fmu2: Path, tmp_path: Path) -> None:
+    path = tmp_path / "garbage.fmu"
+    with zipfile.ZipFile(fmu2) as zin, zipfile.ZipFile(path, "w") as zout:
+        for name in zin.namelist():
+            data = b"\x7fELF garbage" if name.endswith(".so") else zin.read(name)
+            zout.writestr(name, data)
+    with pytest.raises(FmuError, match="cannot instantiate the FMU .*Failed to load"):
+        FmuModel(open_fmu(path), VehicleParams(), "FL")
+
+
+def test_once_per_process_fmu_cannot_serve_four_corners(fmu2: Path, tmp_path: Path) -> None:
+    from estimator.fmu import open_models
+
+    path = rewrite(fmu2, tmp_path / "once.fmu", xml=lambda s: s.replace(
+        "<ModelExchange\n", '<ModelExchange canBeInstantiatedOnlyOncePerProcess="true"\n', 1))
+    assert open_fmu(path).once_per_process
+    with pytest.raises(FmuError, match="only once per process"):
+        open_models(path, [VehicleParams()] * 4)
