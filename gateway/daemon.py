@@ -126,15 +126,18 @@ class Gateway:
         return self.summary()
 
     def loop(self) -> None:
-        # wake at least twice within checks.close_after, so a cycle missing a frame closes
-        timeout = min(self.config.estimator.sample_time, self.config.checks.close_after / 2)
-        t_in = latency = 0.0
+        # while frames come, wake twice within checks.close_after so a cycle missing a frame
+        # closes on time; after checks.max_gap of silence no cycle is due: wake at 20 Hz
+        busy = min(self.config.estimator.sample_time, self.config.checks.close_after / 2)
+        t_in = t_frame = latency = 0.0
         while not self.stop_event.is_set():
             try:
+                timeout = busy if t_in - t_frame < self.config.checks.max_gap else 0.05
                 msg = self.bus.recv(timeout)
                 now = time.monotonic()
                 if msg is not None:    # offset: the most conservative bus - monotonic
-                    t_in, off = now, self.offset
+                    t_in = t_frame = now
+                    off = self.offset
                     self.offset = msg.timestamp - now if off is None else \
                         min(msg.timestamp - now, off + 1e-7)
                     results = self.proc.process([msg], msg.timestamp, latency)

@@ -12,9 +12,10 @@ Keys under ``key_prefix``:
   ``published``, ``dropped``;
 - ``<prefix>/alive``: a liveliness token while the service runs.
 
-The shell only does ``queue.put_nowait`` per cycle; a thread turns the cycles into JSON and puts
-them with congestion control DROP. A full queue drops (counted). Zenoh failing to open or to put
-is logged once and never reaches the CAN path. Every session opened by vdyn has multicast
+The shell only appends the cycle to a bounded deque (one atomic operation, no lock, no thread
+wake-up); a thread drains it every ``period`` (10 ms), turns the cycles into JSON and puts them
+with congestion control DROP. A full deque drops the oldest (counted). Zenoh failing to open or
+to put is logged once and never reaches the CAN path. Every session opened by vdyn has multicast
 scouting and gossip off and explicit endpoints.
 """
 
@@ -22,7 +23,7 @@ from __future__ import annotations
 
 import json
 import logging
-import queue
+import math
 import threading
 import time
 from collections import deque
@@ -72,24 +73,52 @@ class NullPublisher:
     def stop(self) -> None: ...
 
 
+_STATE = ('{"t":%.6f,"corner":"%s","body_vel":%.6g,"wheel_vel":%.6g,"tire_force":%.6g,'
+          '"status":%d,"state":[%.6g,%.6g,%.6g,%.6g,%.6g],"std":[%.6g,%.6g,%.6g,%.6g,%.6g],'
+          '"cycle":%d,"latency_us":%.1f}')
+
+
+def state_json(result: Any, corner: int, cycle: int, latency_us: float) -> str:
+    """:func:`state_doc` as JSON text, formatted directly (a few µs instead of json.dumps of
+    a dict); a value that is not finite goes through :func:`state_doc` (null)."""
+    x, std = result.x[corner], result.std[corner]
+    values = (float(result.t), CORNERS[corner], float(result.body_vel[corner]),
+              float(result.wheel_vel[corner]), float(result.tire_force[corner]),
+              int(result.status[corner]), *map(float, x), *map(float, std), cycle,
+              float(latency_us))
+    if all(math.isfinite(v) for v in values if isinstance(v, float)):
+        return _STATE % values
+    return json.dumps(state_doc(result, corner, cycle, latency_us))
+
+
+def _num(v: Any) -> float | None:
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
 def state_doc(result: Any, corner: int, cycle: int, latency_us: float) -> dict[str, Any]:
-    """The JSON object of ``<prefix>/wheel/<C>/state`` for one corner of a CycleResult."""
+    """The JSON object of ``<prefix>/wheel/<C>/state`` for one corner of a CycleResult
+    (a value that is not finite becomes null)."""
     return {"t": float(result.t), "corner": CORNERS[corner],
-            "body_vel": float(result.body_vel[corner]),
-            "wheel_vel": float(result.wheel_vel[corner]),
-            "tire_force": float(result.tire_force[corner]),
+            "body_vel": _num(result.body_vel[corner]),
+            "wheel_vel": _num(result.wheel_vel[corner]),
+            "tire_force": _num(result.tire_force[corner]),
             "status": int(result.status[corner]),
-            "state": [float(v) for v in result.x[corner]],
-            "std": [float(v) for v in result.std[corner]],
+            "state": [_num(v) for v in result.x[corner]],
+            "std": [_num(v) for v in result.std[corner]],
             "cycle": cycle, "latency_us": round(float(latency_us), 1)}
 
 
 class ZenohPublisher:
     """Publishes cycles and health from a thread; see the module docstring."""
 
-    def __init__(self, zc: ZenohConfig, maxsize: int = 1024, window: int = 1250) -> None:
+    def __init__(self, zc: ZenohConfig, maxsize: int = 1024, window: int = 1250,
+                 period: float = 0.01) -> None:
         self.zc = zc
-        self._queue: queue.Queue[tuple[str, Any, Any]] = queue.Queue(maxsize)
+        self.period = period
+        self._queue: deque[tuple[str, Any, Any]] = deque(maxlen=maxsize)
+        self._stop = threading.Event()
+        self.submitted = self.taken = 0
         self._thread: threading.Thread | None = None
         self._session: Any = None
         self._token: Any = None
@@ -98,7 +127,6 @@ class ZenohPublisher:
         self._latency: deque[float] = deque(maxlen=window)  # ~5 s of cycles at 250 Hz
         self._times: deque[float] = deque(maxlen=window)
         self.published = 0
-        self.dropped = 0
         self.errors = 0
         self.cycles = 0
 
@@ -129,16 +157,17 @@ class ZenohPublisher:
         self._put(("health", dict(doc), None))
 
     def _put(self, item: tuple[str, Any, Any]) -> None:
-        if self._thread is None:
-            return
-        try:
-            self._queue.put_nowait(item)
-        except queue.Full:
-            self.dropped += 1
+        if self._thread is not None:
+            self._queue.append(item)           # atomic; a full deque drops its oldest
+            self.submitted += 1
+
+    @property
+    def dropped(self) -> int:
+        return max(0, self.submitted - self.taken - len(self._queue))
 
     def stop(self) -> None:
         if self._thread is not None:
-            self._queue.put(("stop", None, None))
+            self._stop.set()
             self._thread.join(1.0)
             self._thread = None
         self._close_session()
@@ -159,10 +188,14 @@ class ZenohPublisher:
             self._session = None
 
     def _run(self) -> None:
-        while True:
-            kind, item, latency = self._queue.get()
-            if kind == "stop":
-                return
+        while not self._stop.wait(self.period):
+            self._drain()
+        self._drain()
+
+    def _drain(self) -> None:
+        while self._queue:
+            kind, item, latency = self._queue.popleft()
+            self.taken += 1
             try:
                 if kind == "cycle":
                     self._publish_cycle(item, latency)
@@ -178,7 +211,7 @@ class ZenohPublisher:
         self._latency.append(latency_us)
         self._times.append(time.monotonic())
         for k, pub in enumerate(self._pubs):
-            pub.put(json.dumps(state_doc(result, k, self.cycles, latency_us)))
+            pub.put(state_json(result, k, self.cycles, latency_us))
             self.published += 1
 
     def _publish_health(self, doc: dict[str, Any]) -> None:

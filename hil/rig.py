@@ -151,31 +151,46 @@ def play(bus: can.BusABC, cycles: Sequence[Sequence[can.Message]], dt: float,
 
 def run_rig(scenario: str, config_path: str | None, duration: float, seed: int | None,
             skip: float) -> dict[str, Any]:
+    """Simulate ``scenario``, drive it on the bus of the config, score the answers."""
     config = load_config(config_path)
     from hil.simulate import simulate
     sim = simulate(scenario, duration, config, seed)
-    dt = config.estimator.sample_time
     bus = can.Bus(**dict(config.can))
+    try:
+        return {"scenario": scenario, **drive(bus, sim, config.estimator.sample_time, skip)}
+    finally:
+        bus.shutdown()
+
+
+def drive(bus: can.BusABC, sim: Any, dt: float, skip: float,
+          window: list[float] | None = None) -> dict[str, Any]:
+    """Play ``sim`` (a SimRun) on ``bus`` in real time, collect and score the answers.
+    ``window`` (if given) receives the monotonic start and end of the real-time part."""
     receiver = Receiver(bus)
     receiver.start()
     gc.collect()
     gc.freeze()
+    switch = sys.getswitchinterval()
     sys.setswitchinterval(0.0005)
     try:
+        if window is not None:
+            window.append(time.monotonic())
         base, late, sent = play(bus, sim.cycle_frames, dt)
         time.sleep(0.3)                          # the last cycles' answers
+        if window is not None:
+            window.append(time.monotonic())
     finally:
         receiver.stop.set()
         receiver.join(2.0)
-        bus.shutdown()
         gc.unfreeze()
+        sys.setswitchinterval(switch)
     est = collect(receiver.frames, base, len(sim.t), dt, arrivals=receiver.arrivals)
     r2s = score(sim.truth, sim.t, est, skip)
     after = sim.t >= skip
     response = est.answer_time - sent                  # NaN: not answered
     missed_sends = int(np.sum(late > dt))
     late_answers = int(np.sum(response > dt))
-    return {"scenario": scenario, "duration_s": float(sim.t[-1] + dt),
+    return {"duration_s": float(sim.t[-1] + dt),
             "cycles_sent": len(sim.cycle_frames), "estimates_received": est.received,
             "cycles_answered": int(est.answered.sum()),
             "answered_share": float(est.answered.mean()),

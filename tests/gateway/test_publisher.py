@@ -13,7 +13,7 @@ import zenoh
 from live_conftest import free_port, wait_for
 
 from estimator.params import CORNERS
-from gateway.publisher import ZenohPublisher, state_doc, zenoh_config
+from gateway.publisher import ZenohPublisher, state_doc, state_json, zenoh_config
 from vdyn.config import ZenohConfig
 
 STATE_FIELDS = {"t", "body_vel", "wheel_vel", "tire_force", "status", "state", "std"}
@@ -99,15 +99,26 @@ def test_cycles_status_and_liveliness(zenoh_pair):
 
 def test_full_queue_drops_instead_of_blocking():
     zc = ZenohConfig(listen=(f"tcp/127.0.0.1:{free_port()}",), key_prefix="vdyn/droptest")
-    pub = ZenohPublisher(zc, maxsize=4)
+    pub = ZenohPublisher(zc, maxsize=4, period=30.0)     # the thread does not drain meanwhile
     pub.start()
     try:
-        pub._queue.put(("health", {"status": "OK"}, None))  # noqa: SLF001 - make it busy
         for k in range(2000):
             pub.cycle(_result(k), 1.0)                       # never blocks
-        assert pub.dropped > 0
+        assert pub.dropped == 1996 and pub.submitted == 2000
     finally:
         pub.stop()
+
+
+def test_state_json_is_state_doc():
+    r = _result(5)
+    for corner in range(4):
+        got, want = json.loads(state_json(r, corner, 9, 77.25)), state_doc(r, corner, 9, 77.25)
+        assert set(got) == set(want)
+        for key, value in want.items():
+            assert got[key] == (pytest.approx(value, rel=1e-5) if not isinstance(value, str)
+                                else value), key
+    r.x[2, 0] = float("nan")                               # not JSON: the fallback path
+    assert json.loads(state_json(r, 2, 1, 0.0))["state"][0] is None
 
 
 def test_unopenable_session_disables_monitoring_only():
