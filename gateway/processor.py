@@ -198,7 +198,8 @@ def _roll_pitch_acc(state: ProcessorState, t: float, p: float, q: float) -> None
 
 
 def _measurements(state: ProcessorState, cyc: Cycle):
-    """y (4, 3) and valid (4, 3) as lists, imu_ok, bits of used frames with a bad signal."""
+    """y and valid (4 x 3, flat lists), per-corner wheel ok, imu_ok, bits of used frames with
+    a bad signal."""
     data = cyc.data
     bad_signal = 0
     imu = data[IMU]
@@ -220,19 +221,19 @@ def _measurements(state: ProcessorState, cyc: Cycle):
             bad_signal |= 1 << IMU
     else:
         state.rate_prev = None
-    y = []
+    y = []  # flat (4 x 3), row = corner: acc_b, acc_w, z_d
     valid = []
     wheel_ok = []
     for i in WHEEL:
         d = data[i]
         if d is None:
-            y.append((acc_b[i], 0.0, 0.0))
-            valid.append((ok_az, False, False))
+            y += (acc_b[i], 0.0, 0.0)
+            valid += (ok_az, False, False)
             wheel_ok.append(False)
             continue
         (acc, z_d), (ok_a, ok_z) = d
-        y.append((acc_b[i], acc, z_d))
-        valid.append((ok_az, ok_a, ok_z))
+        y += (acc_b[i], acc, z_d)
+        valid += (ok_az, ok_a, ok_z)
         wheel_ok.append(ok_a and ok_z)
         if not (ok_a and ok_z):
             bad_signal |= 1 << i
@@ -262,52 +263,55 @@ def estimate(state: ProcessorState, cyc: Cycle, latency_us: float) -> CycleResul
     fallback = not cyc.t - cyc.speed_t <= checks.speed_hold
     v = checks.fallback_speed if fallback else cyc.speed
     xd_o, obstacle_ok = _obstacle(state, cyc) if asm.use_obstacle else (_NO_OBSTACLE, True)
-    out = state.bank.step(np.array(y), np.array(valid), v, np.array(xd_o))
+    out = state.bank.step(np.array(y).reshape(4, 3), np.array(valid).reshape(4, 3), v,
+                          np.array(xd_o))
 
     k = state.cycle_count
     common_problem = not imu_ok or fallback or not obstacle_ok
     reset = out.reset.tolist()
     converged = out.converged.tolist()
-    finite = [math.isfinite(a + b + c) for a, b, c in
-              zip(out.body_vel.tolist(), out.wheel_vel.tolist(), out.tire_force.tolist(),
-                  strict=True)]
-    status = [0, 0, 0, 0]
+    bv, wv, tf = out.body_vel.tolist(), out.wheel_vel.tolist(), out.tire_force.tolist()
+    status = [0, 0, 0, 0]  # CornerStatus values as plain ints (the hot path)
     last_problem = state.last_problem
+    recover = checks.recover_cycles
+    timed_out = cyc.timed_out
     for c in WHEEL:
         if common_problem or not wheel_ok[c]:
             last_problem[c] = k
-        if reset[c] or not converged[c] or not finite[c] or cyc.timed_out >> c & 1:
-            status[c] = CornerStatus.INVALID
-        elif k - last_problem[c] < checks.recover_cycles:
-            status[c] = CornerStatus.DEGRADED
+        if (reset[c] or not converged[c] or timed_out >> c & 1
+                or not math.isfinite(bv[c] + wv[c] + tf[c])):
+            status[c] = 2  # INVALID
+        elif k - last_problem[c] < recover:
+            status[c] = 1  # DEGRADED
     limp = cyc.synthetic or cyc.imu_silent
     mode = (Mode.LIMP if limp else Mode.STARTUP if not all(converged)
             else Mode.DEGRADED if any(status) else Mode.NORMAL)
-    frames = _encode(state, cyc, out, status, mode, fallback, bad_signal, latency_us)
+    frames = _encode(state, cyc, (bv, wv, tf, reset), status, mode, fallback, bad_signal,
+                     latency_us)
 
     state.cycle_count = k + 1
     counters = state.counters
     counters["cycles"] += 1
     counters["cycles_without_imu"] += cyc.synthetic
-    counters["frames_out"] += len(frames)
+    counters["frames_out"] += 5
     counters["resets"] += sum(reset)
     return CycleResult(cyc.t, frames, out.body_vel, out.wheel_vel, out.tire_force,
                        np.array(status, dtype=np.int64), out.x, out.std, mode, cyc.synthetic)
 
 
-def _encode(state: ProcessorState, cyc: Cycle, out, status: list[int], mode: Mode,
+def _encode(state: ProcessorState, cyc: Cycle, out: tuple, status: list[int], mode: Mode,
             fallback: bool, bad_signal: int, latency_us: float) -> list[can.Message]:
     """VDYN_FL..RR and VDYN_STATUS of a cycle; values clipped into the DBC range by the
-    compiled packers (a non-finite value is sent as 0 with Status INVALID)."""
-    codec = state.codec
+    compiled packers (a non-finite value is sent as 0 with Status INVALID).
+    ``out`` = (body_vel, wheel_vel, tire_force, reset) as lists."""
+    protect = state.codec.protect
     counter = state.cycle_count
     t = cyc.t
     frames = []
-    bv, wv, tf = out.body_vel.tolist(), out.wheel_vel.tolist(), out.tire_force.tolist()
-    st = status
+    bv, wv, tf, reset = out
     for c, (frame_id, length, pack) in enumerate(state.out_corner):
-        payload = pack(st[c], bv[c], wv[c], tf[c], counter)  # DBC order: Status, Body, Wheel, F
-        frames.append(fast_message(t, frame_id, codec.protect(frame_id, payload, length)))
+        payload = pack(status[c], bv[c], wv[c], tf[c], counter)  # DBC order: Status, Body,...
+        frames.append(fast_message(t, frame_id, protect(frame_id, payload, length)))
     asm = state.assembler
     missing = 0
     data = cyc.data
@@ -318,14 +322,13 @@ def _encode(state: ProcessorState, cyc: Cycle, out, status: list[int], mode: Mod
         missing |= 1 << OBSTACLE
     if cyc.timed_out >> SPEED & 1:
         missing |= 1 << SPEED
-    reset = out.reset.tolist()
     reset_mask = reset[0] | reset[1] << 1 | reset[2] << 2 | reset[3] << 3
     proc = round(latency_us) if math.isfinite(latency_us) else 4095
     frame_id, length, pack = state.out_status
     payload = pack(int(mode), counter & 0xFFFF, proc, missing, (cyc.rejected | bad_signal) & 0x7F,
                    reset_mask, int(fallback),
                    int(latency_us > state.config.estimator.sample_time * 1e6), counter)
-    frames.append(fast_message(t, frame_id, codec.protect(frame_id, payload, length)))
+    frames.append(fast_message(t, frame_id, protect(frame_id, payload, length)))
     return frames
 
 

@@ -154,3 +154,15 @@ def test_bad_dbc_names_the_file(tmp_path):
         load_layouts(bad)
     with pytest.raises(DbcError, match="missing.dbc: cannot read"):
         load_layouts(tmp_path / "missing.dbc")
+
+
+@pytest.mark.parametrize("fixture, match", [
+    ("no_cycle_time.dbc", 'message "VEHICLE_SPEED" has no GenMsgCycleTime'),
+    ("big_endian_speed.dbc", 'signal "VEHICLE_SPEED.Speed" must be little endian'),
+    ("counter_high_nibble.dbc", r'signal "VEHICLE_SPEED.Counter" must be bits 8\.\.11'),
+    ("not_strict.dbc", "not a valid DBC"),
+])
+def test_dbc_fixtures_that_break_the_contract(fixture, match):
+    path = DEFAULT_DBC.parent.parent / "tests" / "data" / "dbc" / fixture
+    with pytest.raises(DbcError, match=f"{fixture}: {match}"):
+        load_layouts(path)

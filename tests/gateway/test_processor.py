@@ -168,3 +168,41 @@ def test_late_wheel_frame_is_dropped(bus, clean_run):
     after = results[results.index(own) + 1]
     assert bus.codec.decode(after.frames[4])["Missing"] == 0  # the next cycle has its own FL
     assert own.status[0] == CornerStatus.DEGRADED and own.status[1] == CornerStatus.OK
+
+
+@pytest.mark.parametrize("kind", ["srukf", "srukf_xo", "ekf"])
+def test_every_estimator_kind_runs_and_converges(bus, clean_run, kind):
+    results, proc = bus.run_all(clean_run.frames[:4000], {"estimator": {"kind": kind}})
+    t, status = bus.statuses(results[:-1])  # the last cycle is cut off
+    assert (status[t > 0.7] == CornerStatus.OK).all()
+    assert proc.stats["resets"] == 0
+
+
+def test_obstacle_frame_feeds_xd_o_for_srukf_xo_only(bus, clean_run):
+    seen = {}
+    for kind in ("srukf", "srukf_xo"):
+        proc = bus.make_processor({"estimator": {"kind": kind}})
+        calls = []
+        step = proc.state.bank.step
+        proc.state.bank.step = lambda y, v, s, x, c=calls, f=step: c.append(np.array(x)) or f(
+            y, v, s, x)
+        frames = clean_run.frames[:3000]
+        proc.process(frames, frames[-1].timestamp)
+        seen[kind] = np.array(calls)
+    obs = [bus.codec.decode(m) for m in clean_run.frames[:3000]
+           if m.arbitration_id == bus.id["OBSTACLE"]]
+    assert not seen["srukf"].any()
+    # cycle k gets the obstacle frame of period k (the first one is INITIAL, not used)
+    got = seen["srukf_xo"][5:50, 0]
+    want = np.array([o["Vel_FL"] for o in obs])[5:50]
+    assert np.allclose(got, want, atol=1e-9) and np.abs(want).max() > 0.01
+
+
+def test_missing_obstacle_degrades_srukf_xo(bus, clean_run):
+    frames = _drop(clean_run.frames, bus.id["OBSTACLE"], 1.0, 1.2)
+    results, _ = bus.run_all(frames, {"estimator": {"kind": "srukf_xo"}})
+    t, status = bus.statuses(results)
+    assert (status[(t > 1.01) & (t < 1.2)] == CornerStatus.DEGRADED).all()
+    assert (status[(t > 1.3)] == CornerStatus.OK).all()
+    bits = [bus.codec.decode(r.frames[4])["Missing"] for r in results if 1.0 <= r.t < 1.2]
+    assert all(b == 1 << 6 for b in bits)
