@@ -245,3 +245,28 @@ def test_compiled_loop_equals_ctypes_loop(fmu2: Path, fmu3: Path, version: int) 
     finally:
         fast.close()
         ref.close()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("cmake") is None, reason="FMPy's build helper needs cmake")
+def test_fmpy_rebuilds_the_binary_from_sources(fmu2: Path, tmp_path: Path) -> None:
+    """``fmpy.build.build_platform_binary`` (FMPy's own CMake flow) compiles sources/ too."""
+    from fmpy.build import build_platform_binary
+    from fmpy.util import create_zip_archive
+
+    unzipped = tmp_path / "unzipped"
+    with zipfile.ZipFile(fmu2) as zf:
+        zf.extractall(unzipped)
+    (unzipped / "binaries" / "linux64" / "vdyn_quarter_car.so").unlink()
+    (tmp_path / "build").mkdir()
+    build_platform_binary(unzipped.resolve(), build_dir=(tmp_path / "build").resolve())
+    rebuilt = tmp_path / "rebuilt.fmu"
+    create_zip_archive(rebuilt, unzipped)
+    (m,) = open_models(rebuilt, [VehicleParams()])
+    try:
+        X = np.random.default_rng(2).normal(size=(11, 5)) * SCALE
+        np.testing.assert_allclose(m.derivatives(X, 10.0, 0.0),
+                                   NativeModel(m.params).derivatives(X, 10.0, 0.0),
+                                   rtol=1e-13, atol=1e-12)
+    finally:
+        m.close()
