@@ -189,6 +189,7 @@ def demo(scenario: str, duration: float, monitor: bool) -> tuple[dict[str, Any],
         for proc in lab.children[2:]:
             lab.stop(proc)                                 # the monitor, before we print
         summary = lab.stop_gateway()
+        summary["children"] = [p.pid for p in lab.children]
     print_report(res)
     lat = summary.get("latency_us", {})
     print(f"gateway latency (own record, {summary.get('cycles', 0)} cycles): p50 "

@@ -1,0 +1,95 @@
+"""The rig's bookkeeping: VDYN frames to cycles, R² against the truth, and `vdyn rig` on a bus.
+
+The mapping is checked against frames encoded with the Codec at known cycle instants (an
+independent construction); the scoring against hil.metrics.r2 computed directly.
+"""
+
+from __future__ import annotations
+
+import subprocess
+
+import numpy as np
+import pytest
+from live_conftest import VDYN, child_env, free_port, start_broker
+
+from estimator.params import CORNERS
+from gateway.codec import Codec
+from hil.metrics import r2
+from hil.rig import SIGNALS, collect, percentiles, score
+
+DT = 0.004
+
+
+def _frames(n: int, base: float, skip: set[tuple[int, int]] = frozenset()):
+    """VDYN_xx frames of n cycles stamped base + k*DT (+ a little jitter), values k-dependent."""
+    codec = Codec()
+    rng = np.random.default_rng(1)
+    frames, truth = [], {s: np.zeros((n, 4)) for s in SIGNALS}
+    for k in range(n):
+        t = base + k * DT + rng.uniform(0, 0.0004)
+        for c, name in enumerate(CORNERS):
+            vals = {"BodyVel": 0.1 * np.sin(k / 7 + c), "WheelVel": 0.5 * np.cos(k / 5 + c),
+                    "TireForce": 2400 + 300 * np.sin(k / 3 + c), "Status": (k + c) % 3}
+            for s, key in zip(SIGNALS, ("BodyVel", "WheelVel", "TireForce"), strict=True):
+                truth[s][k, c] = vals[key]
+            if (k, c) not in skip:
+                frames.append(codec.encode(f"VDYN_{name}", vals, k % 15, t))
+        frames.append(codec.encode("VDYN_STATUS", {
+            "Mode": 1, "CycleCounter": k, "ProcTime": 100 + k, "Missing": 0, "Rejected": 0,
+            "ResetMask": 0, "SpeedFallback": 0, "Overrun": 0}, k % 15, t))
+    return frames, truth
+
+
+def test_collect_maps_frames_to_their_cycles():
+    frames, truth = _frames(50, base=1.7e9, skip={(10, 2), (11, 0)})
+    est = collect(frames, 1.7e9, 50, DT, arrivals=list(range(len(frames))))
+    assert est.received == 50 * 4 - 2
+    assert not est.answered[10] and not est.answered[11] and est.answered.sum() == 48
+    assert est.status[10, 2] == -1 and est.status[12, 1] == (12 + 1) % 3
+    np.testing.assert_allclose(est.values["tire_force"][20], truth["tire_force"][20], atol=1.0)
+    np.testing.assert_allclose(est.values["body_vel"][30], truth["body_vel"][30], atol=1e-3)
+    assert est.latency_us == [100.0 + k for k in range(50)]
+    assert np.isfinite(est.answer_time).all()
+
+
+def test_frames_outside_the_run_are_ignored():
+    frames, _ = _frames(20, base=100.0)
+    est = collect(frames, 100.0 + 10 * DT, 5, DT)       # cycles 10..14 of the stream
+    assert est.received == 5 * 4 and est.answered.all()
+    assert len(est.latency_us) == 5
+
+
+def test_score_is_r2_over_answered_cycles_after_skip():
+    n = 400
+    t = np.arange(n) * DT
+    rng = np.random.default_rng(2)
+    truth = {s: rng.normal(size=(n, 4)) for s in SIGNALS}
+    values = {s: truth[s] + 0.3 * rng.normal(size=(n, 4)) for s in SIGNALS}
+    status = np.zeros((n, 4), dtype=int)
+    status[300:310, 1] = -1                                 # not answered: left out
+    from hil.rig import Estimates
+    est = Estimates(values, status, [], 4 * n, np.zeros(n))
+    got = score(truth, t, est, skip=0.2)
+    rows = (t >= 0.2) & np.all(status >= 0, axis=1)
+    for s in SIGNALS:
+        for c in range(4):
+            assert got[s][c] == pytest.approx(r2(truth[s][rows, c], values[s][rows, c]))
+
+
+def test_percentiles():
+    assert percentiles([]) == {"p50": 0.0, "p99": 0.0, "max": 0.0}
+    p = percentiles(list(range(101)))
+    assert p["p50"] == 50.0 and p["max"] == 100.0 and p["p99"] == pytest.approx(99.0)
+
+
+@pytest.mark.hil
+def test_rig_without_a_gateway_fails_naming_the_cause(procs, tmp_path):
+    _, url = start_broker(procs, free_port())
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text(f'[can]\ninterface = "remote"\nchannel = "{url}"\n'
+                   'preserve_timestamps = true\n')
+    proc = subprocess.run([VDYN, "rig", "iso-b-20", "--config", str(cfg), "--duration", "1.5",
+                           "--json"], capture_output=True, text=True, env=child_env(),
+                          timeout=300)
+    assert proc.returncode == 2
+    assert "gateway" in proc.stderr and "Traceback" not in proc.stderr
