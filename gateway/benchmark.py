@@ -2,9 +2,11 @@
 
 Figures (all measured in this run; the machine is shared, so the ratios are what compare):
 
-- ``replay_x_realtime``: seconds of log per second of ``vdyn replay`` (four corners, BODY_IMU,
-  OBSTACLE, VEHICLE_SPEED; start-up excluded) for a generated candump ``.log`` (60 s, 20 s with
-  ``--quick``); ``replay_x_realtime_blf`` the same log as BLF;
+- ``replay_x_realtime``: seconds of log per second of ``vdyn replay`` as it runs by default
+  (four corners, BODY_IMU, OBSTACLE, VEHICLE_SPEED; start-up excluded) for a generated candump
+  ``.log`` (60 s, 20 s with ``--quick``); ``_1proc``/``_2proc`` the two ways (``--jobs``),
+  ``_cpu`` the log span over the one-process run's CPU time (what one free core gives on this
+  shared machine; ``load_average`` says how shared it was); ``_blf`` the same log as BLF;
 - ``replay_us_per_cycle`` and its parts: reading, the frame processor, the estimator bank alone,
   writing;
 - ``bus_load_percent``: the DBC at its cycle times, worst-case bit stuffing, 1 Mbit/s;
@@ -15,6 +17,7 @@ Figures (all measured in this run; the machine is shared, so the ratios are what
 from __future__ import annotations
 
 import argparse
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -26,7 +29,7 @@ import numpy as np
 from gateway.codec import DEFAULT_DBC, Codec, bus_load
 from gateway.logio import open_writer, read_log
 from gateway.processor import FrameProcessor
-from gateway.replay import replay
+from gateway.replay import default_jobs, replay, replay_parallel
 from gateway.synthetic import generate
 from vdyn.config import Config
 
@@ -114,10 +117,19 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         for m in run_.frames:
             w.on_message_received(m)
         w.stop()
+        out["load_average"] = os.getloadavg()[0]
+        cpu0 = time.process_time()
         s = replay(src, Path(tmp) / "out.log", Config())
+        cpu = time.process_time() - cpu0
+        one = s.log_span / s.wall
         out["replay_log_seconds"] = s.log_span
-        out["replay_x_realtime"] = s.log_span / s.wall
+        out["replay_x_realtime_1proc"] = one
+        out["replay_x_realtime_cpu"] = s.log_span / cpu  # what one free core gives
         out["replay_us_per_cycle"] = s.wall / s.stats["cycles"] * 1e6
+        s2 = replay_parallel(src, Path(tmp) / "out2.log", Config())
+        two = s2.log_span / s2.wall
+        out["replay_x_realtime_2proc"] = two
+        out["replay_x_realtime"] = two if default_jobs() == 2 else one  # `vdyn replay` default
         s_blf = replay(blf, Path(tmp) / "out.blf", Config())
         out["replay_x_realtime_blf"] = s_blf.log_span / s_blf.wall
         out.update(_parts(src, s.stats["cycles"]))

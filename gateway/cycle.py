@@ -157,8 +157,16 @@ class Assembler:
 
     def feed(self, msg: can.Message) -> list[Cycle]:
         """Check one frame and bind it; returns the cycles this closed (with ``advance``)."""
-        t = msg.timestamp if msg.timestamp > self.clock else self.clock
-        out = self.advance(t)
+        t = msg.timestamp
+        if t > self.clock:
+            if t >= self._due or t > self.last_frame + self.cfg.max_gap:
+                out = self.advance(t)
+            else:
+                self.clock = t  # nothing falls due: the common case, without a call
+                out = []
+        else:
+            t = self.clock
+            out = []
         self.last_frame = t
         if self.last_t is None and self.open is None:
             self.last_t = t - self.period  # anchor the grid: an IMU is expected at t
@@ -269,6 +277,10 @@ class Assembler:
         cyc = self.open
         got = cyc.received
         t = cyc.t
+        if got & 0b1111 == 0b1111:  # all four wheels: the common case
+            if self.use_obstacle and not got >> OBSTACLE & 1:
+                return self.by_index[OBSTACLE].silent(t)
+            return True
         for i in WHEEL:
             if not got >> i & 1 and not self.by_index[i].silent(t):
                 return False

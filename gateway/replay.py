@@ -217,9 +217,20 @@ def _progress_printer() -> Callable[[float, int], None]:
     return show
 
 
+def default_jobs() -> int:
+    """2 when a second core is free (two processes only pay off then), else 1; either way the
+    output is the same."""
+    cpus = os.cpu_count() or 1
+    try:
+        load = os.getloadavg()[0]
+    except OSError:
+        load = 0.0
+    return 2 if cpus >= 2 and load <= cpus - 1 else 1
+
+
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.config)
-    jobs = args.jobs if args.jobs else min(2, os.cpu_count() or 1)
+    jobs = args.jobs if args.jobs else default_jobs()
     if jobs >= 2 and not args.all:
         summary = replay_parallel(args.input, args.output, config, backend=args.backend,
                                   progress=_progress_printer())
@@ -243,8 +254,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="estimator bank backend (default: numba when available)")
     p.add_argument("--jobs", type=int, choices=(1, 2), default=0,
                    help="1: one process; 2: read+check+cycles and estimate+write in two "
-                        "processes (same output; default 2 on a multi-core machine)")
+                        "processes (same output; default 2 when a second core is free)")
     p.set_defaults(func=run)
 
 
-__all__ = ["replay", "replay_parallel", "ReplaySummary", "register", "run"]
+__all__ = ["replay", "replay_parallel", "default_jobs", "ReplaySummary", "register", "run"]
