@@ -29,14 +29,14 @@ from fmpy.fmi2 import (
 
 from estimator.fmu import contract as C
 from estimator.fmu.loader import FmuSpec
+from estimator.params import VehicleParams
+from estimator.quarter_car import N_X, Array
+from vdyn.errors import FmuError
 
 try:
     from estimator.fmu.fastcall import eval_rows
 except ImportError:  # numba missing: the ctypes loop does the same
     eval_rows = None
-from estimator.params import VehicleParams
-from estimator.quarter_car import N_X, Array
-from vdyn.errors import FmuError
 
 _P = ctypes.c_void_p
 _N = ctypes.c_size_t
@@ -121,6 +121,7 @@ class FmuModel:
 
     def _instantiate(self) -> Any:
         s = self.spec
+        fmu: Any = None
         try:
             if s.fmi_version == 2:
                 fmu = FMU2Model(guid=s.guid, unzipDirectory=str(s.unzipdir),
@@ -138,9 +139,11 @@ class FmuModel:
                 from estimator.fmu.model3 import instantiate3
 
                 fmu = instantiate3(self)
-        except FmuError:
-            raise
         except Exception as err:  # fmpy raises plain Exception / FMICallException
+            if fmu is not None and getattr(fmu, "component", None):
+                fmu.freeInstance()
+            if isinstance(err, FmuError):
+                raise
             raise FmuError(f"{s.path}: cannot instantiate the FMU ({self.name}): {err}"
                            f"{self.log.tail()}") from err
         return fmu

@@ -23,12 +23,16 @@ def instantiate3(model: Any) -> FMU3Model:
     log = model.log
     fmu.instantiate(logMessage=lambda env, status, category, message:
                     log(env, b"", status, category, message))
-    model._set_parameters(fmu.setFloat64, fmu.setInt32)
-    fmu.enterInitializationMode(startTime=0.0)
-    fmu.exitInitializationMode()
-    while fmu.updateDiscreteStates()[0]:
-        pass
-    fmu.enterContinuousTimeMode()
+    try:
+        model._set_parameters(fmu.setFloat64, fmu.setInt32)
+        fmu.enterInitializationMode(startTime=0.0)
+        fmu.exitInitializationMode()
+        while fmu.updateDiscreteStates()[0]:
+            pass
+        fmu.enterContinuousTimeMode()
+    except Exception:
+        fmu.freeInstance()
+        raise
     model._c = fmu.component
     model._fmi3 = True
     model._set_x = _raw(fmu.dll, "fmi3SetContinuousStates", [_P, _P, _N])

@@ -121,3 +121,12 @@ def test_fmi3_missing_binary(fmu3: Path, tmp_path: Path) -> None:
                 zout.writestr(name, zin.read(name))
     with pytest.raises(FmuError, match="binaries/x86_64-linux/vdyn_quarter_car.so is absent"):
         open_fmu(path)
+
+
+def test_fmi3_bad_parameter_names_the_fmu_message(fmu3: Path) -> None:
+    from vdyn.errors import FmuError
+
+    p = VehicleParams(damper_velocity=(0.0, 1.0), damper_force=(0.0, 1.0))
+    object.__setattr__(p, "damper_velocity", (1.0, 0.0))  # past the config's own check
+    with pytest.raises(FmuError, match="cannot instantiate.*damper_velocity must be strictly"):
+        FmuModel(open_fmu(fmu3), p, "FL")
