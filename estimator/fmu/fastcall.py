@@ -21,10 +21,10 @@ _U64 = types.uint64
 KIND_DERIVATIVES, KIND_GET_REAL2, KIND_GET_FLOAT64 = 0, 1, 2
 
 
-def _codegen(n_args: int):  # noqa: ANN202
+def _codegen(n_args: int):
     """LLVM: cast the first argument to ``int32 (*)(i64 x n_args)`` and call it."""
 
-    def codegen(context, builder, signature, llargs):  # noqa: ANN001, ANN202
+    def codegen(context, builder, signature, llargs):
         i64 = ir.IntType(64)
         fnty = ir.FunctionType(ir.IntType(32), [i64] * n_args)
         ptr = builder.inttoptr(llargs[0], fnty.as_pointer())
@@ -34,17 +34,17 @@ def _codegen(n_args: int):  # noqa: ANN202
 
 
 @intrinsic
-def _call3(typingctx, fn, a, b, c):  # noqa: ANN001, ANN202
+def _call3(typingctx, fn, a, b, c):
     return types.int32(_U64, _U64, _U64, _U64), _codegen(3)
 
 
 @intrinsic
-def _call4(typingctx, fn, a, b, c, d):  # noqa: ANN001, ANN202
+def _call4(typingctx, fn, a, b, c, d):
     return types.int32(_U64, _U64, _U64, _U64, _U64), _codegen(4)
 
 
 @intrinsic
-def _call5(typingctx, fn, a, b, c, d, e):  # noqa: ANN001, ANN202
+def _call5(typingctx, fn, a, b, c, d, e):
     return types.int32(_U64, _U64, _U64, _U64, _U64, _U64), _codegen(5)
 
 

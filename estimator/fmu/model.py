@@ -36,7 +36,7 @@ from vdyn.errors import FmuError
 try:
     from estimator.fmu.fastcall import eval_rows
 except ImportError:  # numba missing: the ctypes loop does the same
-    eval_rows = None
+    eval_rows = None  # type: ignore[assignment]
 
 _P = ctypes.c_void_p
 _N = ctypes.c_size_t
