@@ -162,8 +162,9 @@ class EstimatorBank:
                 nis[c] = 0.0
             x[c] = f.x
             std[c] = _std(f)
-            u = 0.0 if reset[c] else float(xd_o[c])
-            tire[c] = qc.tire_force(f.x, v, u, self.corners[c])
+            # the safe state carries the static load (and a NaN speed must not reach it)
+            vc, u = (0.0, 0.0) if reset[c] else (v, float(xd_o[c]))
+            tire[c] = qc.tire_force(f.x, vc, u, self.corners[c])
         return BankOutput(x, std, x[:, qc.XD_B].copy(), x[:, qc.XD_W].copy(), tire, reset, nis,
                           self.health.converged())
 

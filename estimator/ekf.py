@@ -18,12 +18,11 @@ The paper, section 4.2; M. Koch et al., 2010 (the EKF with the damper as input).
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
 
 from estimator import quarter_car as qc
 from estimator.jacobians import h_ekf, jac_h, rk4_with_jacobian
 from estimator.params import EstimatorConfig, VehicleParams
-from estimator.sigma_points import Array
+from estimator.sigma_points import Array, solve_lower, solve_lower_t
 from estimator.srukf import N_X, initial_factor
 
 
@@ -125,15 +124,16 @@ class EKF:
         nu = np.asarray(y, dtype=float)[idx] - h_ekf(self.x, self.u, v, xd_o, self.params)[idx]
         S = H @ self.P @ H.T + self.R[np.ix_(idx, idx)]
         try:
-            c = scipy.linalg.cho_factor(S, lower=True)
+            L = np.linalg.cholesky(S)
         except np.linalg.LinAlgError:
             self.ok = False
             return 0.0
-        K = scipy.linalg.cho_solve(c, H @ self.P).T  # K = P H' S^-1
+        K = solve_lower_t(L, solve_lower(L, H @ self.P)).T  # K = P H' S^-1
         self.x = self.x + K @ nu
         IKH = np.eye(N_X) - K @ H
         self.P = IKH @ self.P @ IKH.T + K @ self.R[np.ix_(idx, idx)] @ K.T  # Joseph form
-        self.nis = float(nu @ scipy.linalg.cho_solve(c, nu))
+        e = solve_lower(L, nu)
+        self.nis = float(e @ e)  # nu' S^-1 nu
         return self.nis
 
     def step(self, y: Array, valid: Array, v: float, xd_o: float = 0.0) -> float:

@@ -1,19 +1,23 @@
 """Compiled SR-UKF / SR-UKF_xo / EKF steps of all four corners in one call (numba).
 
 The kernels take plain arrays (packed and owned by :class:`estimator.compiled.CompiledBank`):
-a model row per corner, the filter constants, the state (x, S_x or P, damper history), the health counters of
-:class:`estimator.health.Health`, a preallocated work buffer, and the output arrays. They
-implement exactly the algorithms of :class:`~estimator.srukf.SRUKF` and
-:class:`~estimator.ekf.EKF` (step numbers refer to their docstrings) and the rules of
-:mod:`estimator.health`; the tests check them against those NumPy references to 1e-12.
+a model row per corner, the filter constants, the state (x, S_x or P, damper history), the
+health counters of :class:`estimator.health.Health`, a preallocated work buffer (carved into
+views per corner: no heap allocation in the hot path), and the output arrays. They implement
+exactly the algorithms of :class:`~estimator.srukf.SRUKF` and :class:`~estimator.ekf.EKF` (step
+numbers refer to their docstrings) and the rules of :mod:`estimator.health`; the tests check
+them against those NumPy references to 1e-12.
 
 Every ``@njit`` function lives in this one file: numba's ``cache=True`` keys a cached function
-on its own source file, so a kernel inlining helpers from another file could be served stale.
+on its own source file, so a kernel inlining helpers from another file could be served stale
+(the few constants read from :mod:`estimator.health` are frozen the same way). Helpers index
+2-D arrays by row instead of slicing: a view costs more than a model evaluation.
 """
 
 from __future__ import annotations
 
 import math
+
 from numba import njit
 
 from estimator import health as hl
@@ -592,11 +596,11 @@ def bank_step(ekf, x, S, aux, H, y, valid, v, xdo, M, C, I, work,
                     ok = ok and S[c, j, j] > 0.0
             cause = _judge(H, c, ok, nis, dof, C, I)
         _record(H, c, cause)
-        u = xdo[c]
+        u, vc = xdo[c], v
         if cause != hl.CAUSE_NONE:
             _reset_corner(ekf, x[c], S[c], aux[c], C)
             nis = 0.0
-            u = 0.0
+            u, vc = 0.0, 0.0
         out_reset[c] = cause != hl.CAUSE_NONE
         out_nis[c] = nis
         out_conv[c] = H[c, 1] >= I[I_CONV]
@@ -609,7 +613,7 @@ def bank_step(ekf, x, S, aux, H, y, valid, v, xdo, M, C, I, work,
                 for k in range(NX):
                     t += S[c, j, k] * S[c, j, k]
                 out_std[c, j] = math.sqrt(t)
-        out_tire[c] = _tire_force(x[c], v, u, M[c])
+        out_tire[c] = _tire_force(x[c], vc, u, M[c])
 
 
 @njit(cache=True)

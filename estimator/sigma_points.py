@@ -104,6 +104,25 @@ def cholupdate(L: Array, v: Array, sign: float) -> tuple[Array, bool]:
     return L, True
 
 
+def solve_lower(L: Array, B: Array) -> Array:
+    """``L^-1 B`` by forward substitution (L lower, m x m, m <= 3 here; B (m,) or (m, k)).
+
+    Written out because LAPACK's triangular solvers cost milliseconds of call overhead on a
+    3 x 3 system (thread start-up), more than the whole filter step."""
+    X = np.array(B, dtype=float)
+    for i in range(L.shape[0]):
+        X[i] = (X[i] - L[i, :i] @ X[:i]) / L[i, i]
+    return X
+
+
+def solve_lower_t(L: Array, B: Array) -> Array:
+    """``L^-T B`` by back substitution."""
+    X = np.array(B, dtype=float)
+    for i in range(L.shape[0] - 1, -1, -1):
+        X[i] = (X[i] - L[i + 1:, i] @ X[i + 1:]) / L[i, i]
+    return X
+
+
 def weighted_update(L: Array, d: Array, w: float) -> tuple[Array, bool]:
     """``L' L'^T = L L^T + w d d^T`` for a weight of either sign (the 0th sigma point)."""
     if w == 0.0:
@@ -112,4 +131,4 @@ def weighted_update(L: Array, d: Array, w: float) -> tuple[Array, bool]:
 
 
 __all__ = ["SigmaWeights", "merwe_weights", "sigma_points", "tria", "cholupdate",
-           "weighted_update"]
+           "weighted_update", "solve_lower", "solve_lower_t"]

@@ -19,18 +19,18 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.linalg
 
 from estimator.model import PredictionModel, rk4
 from estimator.params import EstimatorConfig
 from estimator.sigma_points import (
-    Array, SigmaWeights, cholupdate, merwe_weights, sigma_points, tria, weighted_update)
+    Array, SigmaWeights, cholupdate, merwe_weights, sigma_points, solve_lower, solve_lower_t, tria,
+    weighted_update)
 
 N_X = 5
 
 
 def initial_factor(config: EstimatorConfig) -> Array:
-    """sqrt(P_ini) with P_ini = initial_covariance_factor * Q, Q = diag(process_noise^2) (sec. 5)."""
+    """sqrt(P_ini), P_ini = initial_covariance_factor * Q, Q = diag(process_noise^2) (sec. 5)."""
     return np.diag(math.sqrt(config.initial_covariance_factor)
                    * np.asarray(config.process_noise, dtype=float))
 
@@ -143,8 +143,7 @@ class SRUKF:
             self.ok = False
             return 0.0
         P_xy = (w.Wc[:, None] * (X - self.x)).T @ DY  # 10.
-        A = scipy.linalg.solve_triangular(S_y, P_xy.T, lower=True)  # 11. S_y A = P_xy^T
-        K = scipy.linalg.solve_triangular(S_y, A, lower=True, trans="T").T  # S_y^T K^T = A
+        K = solve_lower_t(S_y, solve_lower(S_y, P_xy.T)).T  # 11. S_y S_y^T K^T = P_xy^T
         nu = np.asarray(y, dtype=float)[idx] - y_hat
         self.x = self.x + K @ nu  # 12.
         U = K @ S_y  # 13. S_x S_x^T - U U^T
@@ -155,7 +154,7 @@ class SRUKF:
                 self.ok = False
                 return 0.0
         self.S_x = S
-        e = scipy.linalg.solve_triangular(S_y, nu, lower=True)  # 14.
+        e = solve_lower(S_y, nu)  # 14.
         self.nis = float(e @ e)
         self._X = None
         return self.nis

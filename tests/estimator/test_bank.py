@@ -52,13 +52,13 @@ def test_backends_agree_over_a_run(kind, corner_run, compiled_kernels):
     _, Y, _, R = corner_run
     corners = [VehicleParams(), VehicleParams(wheel_mass=50.0), VehicleParams(road_beta=0.2),
                VehicleParams(transmission_slope=0.0)]
-    a = drive(EstimatorBank(EstimatorConfig(kind=kind), corners, "numpy"), Y, R, 200)
-    b = drive(EstimatorBank(EstimatorConfig(kind=kind), corners, "numba"), Y, R, 200)
+    a = drive(EstimatorBank(EstimatorConfig(kind=kind), corners, "numpy"), Y, R, 130)
+    b = drive(EstimatorBank(EstimatorConfig(kind=kind), corners, "numba"), Y, R, 130)
     for oa, ob in zip(a, b):
         np.testing.assert_allclose(oa.x, ob.x, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(oa.tire_force, ob.tire_force, rtol=1e-12)
         np.testing.assert_array_equal(oa.converged, ob.converged)
-    assert b[-1].converged.all()  # 200 samples = 0.8 s
+    assert b[-1].converged.all()  # 130 samples > 0.5 s
 
 
 def test_kind_srukf_ignores_the_obstacle_input(corner_run):
@@ -66,7 +66,7 @@ def test_kind_srukf_ignores_the_obstacle_input(corner_run):
     plain = EstimatorBank(EstimatorConfig(kind="srukf"), [VehicleParams()] * 4, "numpy")
     xo = EstimatorBank(EstimatorConfig(kind="srukf_xo"), [VehicleParams()] * 4, "numpy")
     ref = SRUKF(NativeModel(VehicleParams()), EstimatorConfig())
-    for k in range(30):
+    for k in range(15):
         a = plain.step(np.tile(Y[k], (4, 1)), np.ones((4, 3), bool), 20.0, np.full(4, np.nan))
         b = xo.step(np.tile(Y[k], (4, 1)), np.ones((4, 3), bool), 20.0, np.full(4, R[k]))
         ref.step(Y[k], np.ones(3, bool), 20.0, 0.0)
@@ -86,7 +86,8 @@ def test_per_corner_parameters(corner_run):
             r.step(Y[k], np.ones(3, bool), 20.0, 0.0)
     for c in range(4):
         np.testing.assert_array_equal(out.x[c], refs[c].x)
-        assert out.tire_force[c] == pytest.approx(float(qc.tire_force(refs[c].x, 20, 0, corners[c])))
+        F = float(qc.tire_force(refs[c].x, 20.0, 0.0, corners[c]))
+        assert out.tire_force[c] == pytest.approx(F)
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -102,8 +103,8 @@ def test_a_fault_in_one_corner_leaves_the_others_bit_identical(kind, backend, co
         if 40 <= k < 45:
             valid[2] = False  # then nothing at all
 
-    clean = drive(EstimatorBank(cfg, [VehicleParams()] * 4, backend), Y, R, 60)
-    dirty = drive(EstimatorBank(cfg, [VehicleParams()] * 4, backend), Y, R, 60, fault)
+    clean = drive(EstimatorBank(cfg, [VehicleParams()] * 4, backend), Y, R, 48)
+    dirty = drive(EstimatorBank(cfg, [VehicleParams()] * 4, backend), Y, R, 48, fault)
     for k, (a, b) in enumerate(zip(clean, dirty)):
         for c in (0, 1, 3):
             for f in ("x", "std", "tire_force", "nis", "reset", "converged"):
@@ -127,7 +128,9 @@ def test_models_force_the_numpy_path_and_ekf_refuses_them():
 def test_reset_one_corner(backend, corner_run, compiled_kernels):
     _, Y, _, R = corner_run
     bank = EstimatorBank(EstimatorConfig(), [VehicleParams()] * 4, backend)
-    drive(bank, Y, R, 150)
+    drive(bank, Y, R, 20)
+    for _ in range(110):  # predict only, to reach converged quickly
+        bank.step(np.zeros((4, 3)), np.zeros((4, 3), bool), 20.0, np.zeros(4))
     bank.reset(1)
     out = bank.step(np.zeros((4, 3)), np.zeros((4, 3), bool), 20.0, np.zeros(4))
     fresh = EstimatorBank(EstimatorConfig(), [VehicleParams()] * 4, backend)

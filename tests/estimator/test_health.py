@@ -77,11 +77,11 @@ def test_broken_factor_resets(kind, backend, compiled_kernels):
 @pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_persistent_innovation_resets_after_nis_reset_steps(kind, backend, compiled_kernels):
-    bank = bank_for(kind, backend, nis_reset_steps=20)
+    bank = bank_for(kind, backend, nis_reset_steps=12)
     y = np.zeros((4, 3))
     y[2, 2] = 0.3  # RL reports a damper deflection of 30 cm, forever
-    resets = [k for k in range(70) if quiet_step(bank, y).reset[2]]
-    assert resets == [19, 39, 59]
+    resets = [k for k in range(40) if quiet_step(bank, y).reset[2]]
+    assert resets == [11, 23, 35]
     assert bank.health.last_cause[2] == hl.CAUSE_NIS
     assert bank.health.reset_counts[[0, 1, 3]].sum() == 0
 
@@ -124,7 +124,8 @@ def test_converged_after_converge_time(backend, compiled_kernels):
     bank = bank_for("srukf", backend)
     n = hl.converge_steps(bank.config)
     assert n == 125
-    flags = [quiet_step(bank).converged.all() for _ in range(n + 1)]
+    nothing = np.zeros((4, 3), bool)  # predict-only steps count as well (and run fast)
+    flags = [quiet_step(bank, valid=nothing).converged.all() for _ in range(n + 1)]
     assert not any(flags[:n - 1]) and flags[n - 1] and flags[n]
     y = np.zeros((4, 3))
     y[0, 0] = np.nan

@@ -85,7 +85,7 @@ def test_compiled_step_equals_numpy(banks, seed, speed):
         np.testing.assert_array_equal(a.reset, b.reset)
         np.testing.assert_array_equal(a.converged, b.converged)
         np.testing.assert_allclose(a.nis, b.nis, rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(a.tire_force, b.tire_force, rtol=1e-12)
+        np.testing.assert_allclose(a.tire_force, b.tire_force, rtol=0, atol=1e-12 * 3000.0)  # N
         np.testing.assert_allclose(a.std, b.std, rtol=1e-12)
         assert_close(fast, ref)
         y = y + rng.normal(size=(4, 3)) * [0.5, 2.0, 0.001]

@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from estimator.sigma_points import (
-    cholupdate, merwe_weights, sigma_points, tria, weighted_update)
+    cholupdate, merwe_weights, sigma_points, solve_lower, solve_lower_t, tria, weighted_update)
 from vdyn.errors import ConfigError
 
 
@@ -68,3 +68,13 @@ def test_downdate_past_definiteness_is_flagged():
     L3, ok = weighted_update(L, np.array([1.0, 0.0, 0.0]), -0.5)  # negative W0c
     assert ok
     np.testing.assert_allclose(L3 @ L3.T, np.diag([0.5, 1.0, 1.0]))
+
+
+def test_triangular_solves():
+    rng = np.random.default_rng(2)
+    L = np.linalg.cholesky(_spd(rng, 3))
+    B = rng.normal(size=(3, 5))
+    np.testing.assert_allclose(L @ solve_lower(L, B), B, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(L.T @ solve_lower_t(L, B), B, rtol=1e-12, atol=1e-12)
+    b = rng.normal(size=3)
+    np.testing.assert_allclose(L @ solve_lower(L, b), b, rtol=1e-12, atol=1e-12)

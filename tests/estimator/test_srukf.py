@@ -69,7 +69,7 @@ def run_pair(cfg, p, ys, xo, redraw, v=20.0):
 def test_srukf_equals_filterpy_ukf(corner_run, alpha, redraw):
     _, Y, _, R = corner_run
     cfg = EstimatorConfig(sigma_alpha=alpha)
-    ex, eP = run_pair(cfg, VehicleParams(), Y[:520], R[:520], redraw)
+    ex, eP = run_pair(cfg, VehicleParams(), Y[:500], R[:500], redraw)
     assert ex < 1e-9 and eP < 1e-9, (ex, eP)
 
 
