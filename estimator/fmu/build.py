@@ -182,9 +182,12 @@ def build_fmu(output: str | Path, fmi_version: int = 2,
         c_files = [sources / n for n in (*MODEL_SOURCES[1:], WRAPPERS[fmi_version])]
         library = binaries / f"{C.MODEL_IDENTIFIER}{fmpy.sharedLibraryExtension}"
         _compile(c_files, [sources, fmi_headers()], library)
-        output.parent.mkdir(parents=True, exist_ok=True)
-        with zipfile.ZipFile(output, "w", zipfile.ZIP_DEFLATED) as zf:
-            for path in sorted(root.rglob("*")):
-                if path.is_file():
-                    zf.write(path, path.relative_to(root).as_posix())
+        try:
+            output.parent.mkdir(parents=True, exist_ok=True)
+            with zipfile.ZipFile(output, "w", zipfile.ZIP_DEFLATED) as zf:
+                for path in sorted(root.rglob("*")):
+                    if path.is_file():
+                        zf.write(path, path.relative_to(root).as_posix())
+        except OSError as err:
+            raise FmuError(f"{output}: cannot write the FMU: {err.strerror}") from err
     return output

@@ -49,3 +49,10 @@ def test_bench_section(capsys: pytest.CaptureFixture[str]) -> None:
     assert 0 < fmu["cycle_us_median"] <= fmu["cycle_us_p99"]
     assert fmu["ratio_to_native_numpy"] > 0
     assert out["fmu_baseline_numpy_srukf"]["cycle_us_median"] > 0
+
+
+def test_build_into_an_unwritable_place(tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    with pytest.raises(FmuError, match="cannot write the FMU"):
+        build_fmu(blocker / "qc.fmu")
