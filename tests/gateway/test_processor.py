@@ -131,9 +131,9 @@ def test_crc_errors_on_one_percent_of_frames(bus, clean_run):
         a = np.array([getattr(r, name) for r in clean])[late]
         b = np.array([getattr(r, name) for r in noisy])[late]
         true = getattr(clean_run, name)[late]
-        err_clean = np.sqrt(np.mean((a - true) ** 2))
-        assert np.sqrt(np.mean((b - true) ** 2)) < 1.2 * err_clean + 1e-3
-        assert np.max(np.abs(a - b)) < 5 * np.array([r.std for r in clean])[late].max()
+        err_clean = np.sqrt(np.mean((a - true) ** 2))  # the noise level of the estimate
+        assert np.sqrt(np.mean((b - true) ** 2)) < 1.1 * err_clean
+        assert np.percentile(np.abs(a - b), 99) < err_clean  # single lost samples only
 
 
 def test_speed_held_then_fallback(bus, clean_run):
