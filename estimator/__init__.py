@@ -18,6 +18,24 @@ Glossary (paper symbols, meaning, SI unit)::
     S_x          lower Cholesky factor of the state covariance P = S_x S_x^T
     T_s          sample time (4 ms)                                  s
 
+Filters (srukf.py, ekf.py, sigma_points.py)::
+
+    alpha, beta, kappa  scaled sigma-point parameters; lambda = alpha^2 (n + kappa) - n   -
+    gamma        sqrt(n + lambda), the sigma-point spread                -
+    Wm, Wc       mean / covariance weights; W0c < 0 for small alpha       -
+    S_y          lower Cholesky factor of the innovation covariance      (measurement units)
+    P_xy         state-measurement cross covariance
+    K            Kalman gain
+    nu           innovation y - y^                                        (measurement units)
+    NIS          normalised innovation squared nu^T (S_y S_y^T)^-1 nu    -
+    u            EKF fictitious input F_d,map(-dz_d/dt) (paper 4.2)       N
+    Phi          Jacobian of the RK4 step (EKF transition)                -
+    P_ini        initial_covariance_factor * Q (paper section 5)
+
+Modules: ``srukf`` (SR-UKF, SR-UKF_xo), ``ekf`` + ``jacobians`` (EKF), ``sigma_points``
+(weights, QR/cholupdate), ``health`` (reset rules), ``bank`` (:class:`EstimatorBank`, four
+corners), ``kernels`` + ``compiled`` (numba), ``benchmark`` (``vdyn bench``).
+
 Shapes: one corner's state is ``(5,)``; a bank of corners is ``(n_corner, 5)``, corner axis first.
 Time, when it appears, is float seconds.
 """
