@@ -206,3 +206,34 @@ def test_missing_obstacle_degrades_srukf_xo(bus, clean_run):
     assert (status[(t > 1.3)] == CornerStatus.OK).all()
     bits = [bus.codec.decode(r.frames[4])["Missing"] for r in results if 1.0 <= r.t < 1.2]
     assert all(b == 1 << 6 for b in bits)
+
+
+def test_time_alone_moves_the_cycles_on(bus, clean_run):
+    """The live shell calls process([], now) when nothing comes: cycles go on at the period,
+    corners go INVALID once their frames time out, and after max_gap of silence it stops."""
+    frames = [m for m in clean_run.frames if m.timestamp < 1.0]
+    proc = bus.make_processor()
+    res = proc.process(frames, frames[-1].timestamp)
+    last = res[-1].t
+    more = []
+    for k in range(1, 400):  # 1.6 s of polling every 4 ms, no frames
+        more += proc.process([], last + 0.004 * k)
+    t = np.array([r.t for r in more])
+    assert np.allclose(np.diff(t), P) and all(r.synthetic for r in more)
+    assert t[-1] <= frames[-1].timestamp + 1.0 + 1e-9  # max_gap
+    status = np.array([r.status for r in more])
+    assert (status[t > last + 0.02] == CornerStatus.INVALID).all()
+    assert all(len(r.frames) == 5 for r in more)
+
+
+def test_long_silence_resets_the_filters(bus, clean_run):
+    shift = 3.0
+    frames = [m for m in clean_run.frames if m.timestamp < 1.0]
+    later = [bus.copy_msg(m, timestamp=m.timestamp + shift)
+             for m in clean_run.frames if m.timestamp >= 1.0]
+    results, proc = bus.run_all(frames + later)
+    assert proc.stats["gap_resets"] == 1
+    t, status = bus.statuses(results)
+    after = (t > 1.0 + shift) & (t < 1.3 + shift)
+    assert (status[after] == CornerStatus.INVALID).all()  # re-converging
+    assert (status[t > 1.6 + shift] == CornerStatus.OK).all()
