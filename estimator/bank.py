@@ -130,6 +130,9 @@ class EstimatorBank:
         y = np.asarray(y, dtype=float)
         valid = np.asarray(valid, dtype=bool)
         xd_o = np.asarray(xd_o, dtype=float)
+        if y.shape != (N_CORNER, 3) or valid.shape != (N_CORNER, 3) or xd_o.shape != (N_CORNER,):
+            raise EstimatorError(f"step needs y (4, 3), valid (4, 3), xd_o (4,); got {y.shape}, "
+                                 f"{valid.shape}, {xd_o.shape}")
         v = abs(float(speed))
         if self.kind != "srukf_xo":
             xd_o = np.zeros(N_CORNER)  # ignored: a missing obstacle sensor is no fault

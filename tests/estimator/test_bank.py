@@ -75,6 +75,25 @@ def test_kind_srukf_ignores_the_obstacle_input(corner_run):
     assert np.max(np.abs(a.x - b.x)) > 1e-4
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_srukf_xo_without_obstacle_is_the_srukf(backend, corner_run, compiled_kernels):
+    _, Y, _, _ = corner_run
+    zeros = np.zeros(len(Y))
+    a = drive(EstimatorBank(EstimatorConfig(kind="srukf"), [VehicleParams()] * 4, backend),
+              Y, zeros, 20)
+    b = drive(EstimatorBank(EstimatorConfig(kind="srukf_xo"), [VehicleParams()] * 4, backend),
+              Y, zeros, 20)
+    for oa, ob in zip(a, b):
+        np.testing.assert_array_equal(oa.x, ob.x)
+        np.testing.assert_array_equal(oa.std, ob.std)
+
+
+def test_wrong_shapes_are_refused():
+    bank = EstimatorBank(EstimatorConfig(), [VehicleParams()] * 4, "numpy")
+    with pytest.raises(EstimatorError, match="y \\(4, 3\\)"):
+        bank.step(np.zeros(12), np.ones(12, bool), 10.0, np.zeros(4))
+
+
 def test_per_corner_parameters(corner_run):
     _, Y, _, R = corner_run
     corners = [VehicleParams(body_mass=150.0 + 40 * c) for c in range(4)]
