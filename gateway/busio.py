@@ -29,12 +29,17 @@ except ImportError:
     BUS_ERRORS = (can.CanError, OSError, EOFError, AssertionError)
 
 
-def open_bus(can_table: dict[str, Any]) -> can.BusABC:
-    """``can.Bus(**[can])``; an unknown interface or a refused keyword is a ConfigError."""
+def check_can(can_table: dict[str, Any]) -> None:
+    """Refuse at start an interface python-can does not know (ConfigError naming the key)."""
     if can_table.get("interface") not in can.VALID_INTERFACES:
         raise ConfigError(f'key "can.interface" must be a python-can interface '
                           f'(one of {", ".join(sorted(can.VALID_INTERFACES))}), not '
                           f'{can_table.get("interface")!r}', "can.interface")
+
+
+def open_bus(can_table: dict[str, Any]) -> can.BusABC:
+    """``can.Bus(**[can])``; an unknown interface or a refused keyword is a ConfigError."""
+    check_can(can_table)
     try:
         return can.Bus(**can_table)
     except (TypeError, ValueError) as err:

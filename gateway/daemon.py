@@ -26,7 +26,7 @@ from typing import Any
 import can
 
 from gateway import rt
-from gateway.busio import BUS_ERRORS, close_bus, open_bus
+from gateway.busio import BUS_ERRORS, check_can, close_bus, open_bus
 from gateway.notify import Notifier
 from gateway.publisher import NullPublisher, Publisher, ZenohPublisher
 from vdyn.config import Config, load_config
@@ -77,6 +77,7 @@ class Gateway:
             delay = min(2 * delay, self.gw.reconnect_max)
             if self.offset is not None:   # time goes on: no burst of gap cycles on resume
                 self.lost_cycles += len(self.proc.process([], time.monotonic() + self.offset))
+            self.publish_health(time.monotonic())          # INVALID, bus lost, >= 1 Hz
         return False
 
     def bus_lost(self, err: BaseException) -> bool:
@@ -178,6 +179,7 @@ def run(args: argparse.Namespace) -> int:
                         format="vdyn gateway: %(levelname)s %(message)s")
     rt.limit_blas_threads()
     config = load_config(args.config)
+    check_can(dict(config.can))                  # before the (slow) filter compilation
     gateway = Gateway(config)
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: gateway.stop_event.set())
