@@ -70,17 +70,23 @@ def _time_bank(bank: Any, ys: np.ndarray, us: np.ndarray) -> dict[str, float]:
     valid = np.ones((4, 3), dtype=bool)
     bank.warm_up()
     t = np.empty(len(ys))
+    cpu = np.empty(len(ys))
     gc.collect()
     gc.disable()  # as the gateway: no collector pauses inside a cycle
     try:
         for k in range(len(ys)):
-            t0 = time.perf_counter_ns()
+            c0, t0 = time.thread_time_ns(), time.perf_counter_ns()
             bank.step(ys[k], valid, SPEED, us[k])
             t[k] = (time.perf_counter_ns() - t0) / 1e3
+            cpu[k] = (time.thread_time_ns() - c0) / 1e3
     finally:
         gc.enable()
+    # wall time (what the 4 ms period sees) and CPU time of this thread (without preemption
+    # by other processes: the figure to compare across loaded and idle machines)
     return {"cycle_us_median": round(float(np.median(t)), 1),
-            "cycle_us_p99": round(float(np.percentile(t, 99)), 1), "cycles": len(ys)}
+            "cycle_us_p99": round(float(np.percentile(t, 99)), 1),
+            "cpu_us_median": round(float(np.median(cpu)), 1),
+            "cpu_us_p99": round(float(np.percentile(cpu, 99)), 1), "cycles": len(ys)}
 
 
 def _model_call_us(model: Any, n: int) -> float:
