@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
 import sys
 import threading
@@ -192,7 +193,12 @@ def run(args: argparse.Namespace) -> int:
           file=sys.stderr, flush=True)
     if args.json:
         print(json.dumps(summary), flush=True)
-    return 0
+    # Bus, Zenoh and notify socket are closed: skip the interpreter teardown (numba/llvmlite
+    # take ~0.7 s to unload, too much of the 1 s stop budget on a busy machine).
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
