@@ -132,7 +132,7 @@ class ChecksConfig:
     close_after: float = 0.003
     imu_grace: float = 0.002
     max_gap: float = 1.0
-    rate_filter_tau: float = 0.002
+    rate_filter_tau: float = 0.004
 
     def __post_init__(self) -> None:
         for key in ("timeout_factor", "speed_hold", "close_after", "imu_grace", "max_gap",
