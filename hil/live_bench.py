@@ -25,7 +25,6 @@ from typing import Any
 
 import can
 
-from gateway.rt import proc_usage
 from hil.demo import Lab
 from hil.rig import drive
 from vdyn.config import load_config

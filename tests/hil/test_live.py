@@ -9,6 +9,7 @@ are the issue's and are asserted on the final run.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import signal
@@ -68,12 +69,7 @@ def _replay_r2(config_path: Path, duration: float) -> dict[str, float]:
     when it is installed, else with the FrameProcessor it runs."""
     config = load_config(config_path)
     sim = simulate(SCENARIO, duration, config)
-    try:
-        from gateway.replay import register  # noqa: F401
-        have_replay = True
-    except ImportError:
-        have_replay = False
-    if have_replay:
+    if importlib.util.find_spec("gateway.replay") is not None:
         from hil.simulate import write_log
         log_in, log_out = config_path.with_name("in.log"), config_path.with_name("out.log")
         write_log(sim.frames, log_in)
