@@ -34,6 +34,7 @@ from vdyn.config import Config, load_config
 
 log = logging.getLogger("vdyn.gateway")
 
+
 class Gateway:
     """The loop. ``processor`` is a FrameProcessor (built from ``config`` when None)."""
 
