@@ -1,0 +1,58 @@
+"""Log reading/writing: the fast paths give what python-can gives, on mixed content."""
+
+import can
+import pytest
+
+from gateway.logio import CandumpWriter, read_log
+
+
+def _mixed():
+    out = []
+    for k in range(40):
+        t = 0.001 * k + 0.25
+        out.append(can.Message(timestamp=t, arbitration_id=0x100 + k % 3, is_extended_id=False,
+                               data=bytes(range(k % 9)), channel=0))
+        if k % 7 == 0:
+            out.append(can.Message(timestamp=t, arbitration_id=0x1ABCDE0 + k,
+                                   is_extended_id=True, data=b"\x01\x02", channel=1,
+                                   is_rx=False))
+        if k % 11 == 0:
+            out.append(can.Message(timestamp=t, arbitration_id=0x123, is_extended_id=False,
+                                   is_remote_frame=True, dlc=4, channel=0))
+        if k % 13 == 0:
+            out.append(can.Message(timestamp=t, is_error_frame=True, channel=0))
+        if k % 17 == 0:
+            out.append(can.Message(timestamp=t, arbitration_id=0x321, is_fd=True,
+                                   bitrate_switch=True, data=bytes(range(12)), channel=0))
+    return out
+
+
+def _same(a, b):
+    assert len(a) == len(b)
+    for x, y in zip(a, b, strict=True):
+        assert x.equals(y, timestamp_delta=0)
+        assert (x.channel, x.is_rx) == (y.channel, y.is_rx)
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".log"])
+def test_fast_readers_equal_python_can(tmp_path, suffix):
+    path = tmp_path / f"mixed{suffix}"
+    with can.Logger(str(path)) as w:  # python-can's own writer, all frame kinds
+        for m in _mixed():
+            w.on_message_received(m)
+    with path.open("a") as f:
+        f.write("// a comment line\n" if suffix == ".asc" else "")
+    _same(list(read_log(path)), list(can.LogReader(str(path))))
+
+
+def test_candump_writer_is_byte_identical_to_python_can(tmp_path):
+    frames = _mixed()
+    ours, theirs = tmp_path / "a.log", tmp_path / "b.log"
+    w = CandumpWriter(ours)
+    for m in frames:
+        w.on_message_received(m)
+    w.stop()
+    with can.CanutilsLogWriter(str(theirs)) as ref:
+        for m in frames:
+            ref.on_message_received(m)
+    assert ours.read_text() == theirs.read_text()
