@@ -98,7 +98,7 @@ class GcPolicy:
         gc.collect()
         gc.freeze()
         gc.disable()
-        sys.setswitchinterval(0.0005)          # the publisher thread yields the GIL quickly
+        sys.setswitchinterval(0.0002)          # the publisher thread yields the GIL quickly
 
     def idle(self, now: float) -> None:
         if now - self._last < self.period:
