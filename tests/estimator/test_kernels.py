@@ -13,6 +13,7 @@ CORNERS = [VehicleParams(), VehicleParams(body_mass=230.0, transmission_slope=1.
            VehicleParams(friction_force=0.0, road_beta=0.3)]
 SCALE_X = np.array([0.02, 0.2, 0.02, 0.5, 0.02])
 SCALE_S = np.array([1e-4, 1e-3, 1e-4, 1e-2, 1e-4])
+MEAS_STD = np.array(EstimatorConfig().measurement_noise)
 SETTINGS = settings(max_examples=60, deadline=None,
                     suppress_health_check=[HealthCheck.function_scoped_fixture])
 
@@ -47,17 +48,25 @@ def internal(bank):
     return np.array([f.x for f in bank._filters]), np.array([f.S_x for f in bank._filters])
 
 
-def assert_close(a, b, tol=1e-12):
+def sigmas(kind, S):
+    if kind == "ekf":
+        return np.sqrt(np.maximum(np.diagonal(S, axis1=1, axis2=2), 1e-300))
+    return np.sqrt(np.sum(S**2, axis=2))
+
+
+def assert_close(a, b, prior, tol=1e-12):
+    """Agreement relative to the size of what the step combined: the larger of the posterior
+    and the prior (an update can cancel most of a large prior state or factor)."""
     xa, Sa = internal(a)
     xb, Sb = internal(b)
+    sig = np.maximum(sigmas(a.kind, Sb), sigmas(a.kind, prior[1]))
     if a.kind == "ekf":
-        sig = np.sqrt(np.maximum(np.diagonal(Sb, axis1=1, axis2=2), 1e-300))
         assert np.all(np.abs(Sa - Sb) <= tol * sig[:, :, None] * sig[:, None, :])
     else:
-        sig = np.sqrt(np.sum(Sb**2, axis=2))
         assert np.all(np.abs(Sa - Sb) <= tol * sig[:, :, None])
         assert np.all(np.triu(Sa, 1) == 0.0)
-    assert np.all(np.abs(xa - xb) <= tol * np.maximum(np.abs(xb), sig))
+    scale = np.maximum(np.maximum(np.abs(xb), np.abs(prior[0])), sig)
+    assert np.all(np.abs(xa - xb) <= tol * scale)
 
 
 @pytest.fixture(scope="module", params=["srukf", "srukf_xo", "ekf"])
@@ -80,14 +89,17 @@ def test_compiled_step_equals_numpy(banks, seed, speed):
     xo = rng.normal(scale=0.3, size=4)
     ref, fast = banks
     for _ in range(3):
+        prior = internal(ref)
         a = fast.step(y, valid, speed, xo)
         b = ref.step(y, valid, speed, xo)
         np.testing.assert_array_equal(a.reset, b.reset)
         np.testing.assert_array_equal(a.converged, b.converged)
-        np.testing.assert_allclose(a.nis, b.nis, rtol=1e-12, atol=1e-12)
+        # the innovation cancels y against its prediction: scale by y in units of its noise
+        y_scale = np.max(np.where(valid, np.abs(y), 0.0) / MEAS_STD, axis=1)
+        assert np.all(np.abs(np.sqrt(a.nis) - np.sqrt(b.nis)) <= 1e-12 * np.maximum(1, y_scale))
         np.testing.assert_allclose(a.tire_force, b.tire_force, rtol=0, atol=1e-12 * 3000.0)  # N
         np.testing.assert_allclose(a.std, b.std, rtol=1e-12)
-        assert_close(fast, ref)
+        assert_close(fast, ref, prior)
         y = y + rng.normal(size=(4, 3)) * [0.5, 2.0, 0.001]
 
 
