@@ -163,6 +163,55 @@ class FastAscReader(can.ASCReader):
         return self._process_fd_can_frame(rest, kwargs)
 
 
+class FastBlfReader(can.BLFReader):
+    """python-can's BLFReader with a fast path for the classic CAN_MESSAGE/CAN_MESSAGE2 objects
+    in a container; any other object is handed to python-can's own parser. Timestamps are
+    bit-identical: ``n / 1e9`` is the correctly rounded ``n * 10**-9`` that python-can gets
+    through ``Decimal`` (tested equal to ``can.BLFReader``)."""
+
+    def _parse_data(self, data: bytes) -> Iterator[can.Message]:
+        from can.io import blf
+
+        head = blf.OBJ_HEADER_BASE_STRUCT
+        unpack_head = head.unpack_from
+        unpack_v1 = blf.OBJ_HEADER_V1_STRUCT.unpack_from
+        unpack_msg = blf.CAN_MSG_STRUCT.unpack_from
+        v1_end = head.size + blf.OBJ_HEADER_V1_STRUCT.size
+        kinds = (blf.CAN_MESSAGE, blf.CAN_MESSAGE2)
+        start = self.start_timestamp
+        n = len(data)
+        pos = 0
+        while True:
+            self._pos = pos
+            if data[pos:pos + 4] != b"LOBJ":
+                break  # padding, a partial object or a surprise: python-can decides
+            if pos + head.size > n:
+                return
+            _, _, version, size, kind = unpack_head(data, pos)
+            if pos + size > n:
+                return  # continues in the next container
+            if kind in kinds and version == 1:
+                flags, _, _, stamp = unpack_v1(data, pos + head.size)
+                channel, mflags, dlc, can_id, payload = unpack_msg(data, pos + v1_end)
+                if mflags & blf.REMOTE_FLAG:
+                    break
+                msg = fast_message(stamp / (1e5 if flags == 1 else 1e9) + start,
+                                   can_id & 0x1FFFFFFF, bytearray(payload[:dlc]),
+                                   bool(can_id & blf.CAN_MSG_EXT))
+                msg.dlc = dlc
+                msg.channel = channel - 1
+                msg.is_rx = not mflags & blf.DIR
+                yield msg
+                pos += size
+                continue
+            break
+        # the rest (other objects, padding) the general way, from here
+        rest = data[pos:]
+        base = pos
+        yield from super()._parse_data(rest)
+        self._pos += base
+
+
 def read_log(path: str | Path) -> Iterator[can.Message]:
     """The frames of a CAN log, in file order; :class:`LogFormatError` (naming the file) when it
     is missing, of an unknown kind, or not a CAN log python-can can read."""
@@ -175,9 +224,10 @@ def read_log(path: str | Path) -> Iterator[can.Message]:
                              f"{', '.join(READ_SUFFIXES)})")
     if suffix == ".log" and path.suffix.lower() == ".log":
         return _checked(path, _read_candump(path))
-    if path.suffix.lower() == ".asc":
+    fast = {".asc": FastAscReader, ".blf": FastBlfReader}.get(path.suffix.lower())
+    if fast is not None:
         try:
-            return _checked(path, iter(FastAscReader(str(path))))
+            return _checked(path, iter(fast(str(path))))
         except Exception as err:
             raise LogFormatError(f"{path}: not a CAN log python-can can read: {err}") from err
     try:
@@ -300,5 +350,5 @@ def open_writer(path: str | Path) -> Writer:
 
 
 __all__ = ["read_log", "open_writer", "CandumpWriter", "AscWriter", "FastAscReader",
-           "READ_SUFFIXES",
+           "FastBlfReader", "READ_SUFFIXES",
            "WRITE_SUFFIXES"]

@@ -30,18 +30,19 @@ def _mixed():
 def _same(a, b):
     assert len(a) == len(b)
     for x, y in zip(a, b, strict=True):
-        assert x.equals(y, timestamp_delta=0)
+        assert x.equals(y, timestamp_delta=0) and x.timestamp == y.timestamp
         assert (x.channel, x.is_rx) == (y.channel, y.is_rx)
 
 
-@pytest.mark.parametrize("suffix", [".asc", ".log"])
+@pytest.mark.parametrize("suffix", [".asc", ".log", ".blf"])
 def test_fast_readers_equal_python_can(tmp_path, suffix):
     path = tmp_path / f"mixed{suffix}"
     with can.Logger(str(path)) as w:  # python-can's own writer, all frame kinds
         for m in _mixed():
             w.on_message_received(m)
-    with path.open("a") as f:
-        f.write("// a comment line\n" if suffix == ".asc" else "")
+    if suffix == ".asc":
+        with path.open("a") as f:
+            f.write("// a comment line\n")
     _same(list(read_log(path)), list(can.LogReader(str(path))))
 
 
