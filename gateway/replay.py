@@ -10,6 +10,8 @@ BODY_IMU time on the input's clock; ``--all`` interleaves the input frames by ti
 from __future__ import annotations
 
 import argparse
+import contextlib
+import gc
 import multiprocessing
 import os
 import sys
@@ -59,10 +61,30 @@ def _chunks(frames: Iterable[can.Message], size: int) -> Iterator[list[can.Messa
         yield chunk
 
 
+@contextlib.contextmanager
+def _no_cyclic_gc() -> Iterator[None]:
+    """The replay loop makes millions of short-lived objects freed by reference counting; the
+    cyclic collector's passes over them cost 10-15 % and find nothing, so it pauses."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
 def replay(input_path: str | Path, output_path: str | Path, config: Config,
            copy_input: bool = False, backend: str | None = None,
            progress: Callable[[float, int], None] | None = None) -> ReplaySummary:
     """Replay ``input_path`` through the processor into ``output_path`` (format by suffix)."""
+    with _no_cyclic_gc():
+        return _replay(input_path, output_path, config, copy_input, backend, progress)
+
+
+def _replay(input_path: str | Path, output_path: str | Path, config: Config,
+            copy_input: bool, backend: str | None,
+            progress: Callable[[float, int], None] | None) -> ReplaySummary:
     frames = read_log(input_path)
     first = next(frames)  # raises LogFormatError for an empty/non-CAN file before writing
     proc = FrameProcessor(config, backend=backend)
@@ -106,6 +128,7 @@ def _assemble(input_path: str, config: Config, conn) -> None:
     """Child process: read the log, check the frames, form the cycles (the processor's
     :class:`~gateway.cycle.Assembler`, exactly as :func:`~gateway.processor.process` drives
     it), and send the closed cycles in order; then the counters, or the error."""
+    gc.disable()  # a short-lived process of short-lived objects (see _no_cyclic_gc)
     try:
         state = new_state(config, backend="numpy")  # the bank is not stepped here
         asm = state.assembler
@@ -134,6 +157,13 @@ def replay_parallel(input_path: str | Path, output_path: str | Path, config: Con
                     progress: Callable[[float, int], None] | None = None) -> ReplaySummary:
     """:func:`replay` on two cores (without ``--all``): the same steps in the same order, so the
     output is bit-identical to the one-process run (tested)."""
+    with _no_cyclic_gc():
+        return _replay_parallel(input_path, output_path, config, backend, progress)
+
+
+def _replay_parallel(input_path: str | Path, output_path: str | Path, config: Config,
+                     backend: str | None,
+                     progress: Callable[[float, int], None] | None) -> ReplaySummary:
     ctx = multiprocessing.get_context("fork")
     recv, send = ctx.Pipe(duplex=False)
     child = ctx.Process(target=_assemble, args=(str(input_path), config, send), daemon=True)
