@@ -100,6 +100,9 @@ def test_compiled_step_equals_numpy(banks, seed, speed):
         np.testing.assert_allclose(a.tire_force, b.tire_force, rtol=0, atol=1e-12 * 3000.0)  # N
         np.testing.assert_allclose(a.std, b.std, rtol=1e-12)
         assert_close(fast, ref, prior)
+        # compare step by step: restart the compiled filter from the reference's state (random
+        # states are far from consistent with the data, so rounding differences amplify)
+        fast._compiled.x[:], fast._compiled.S[:] = internal(ref)
         y = y + rng.normal(size=(4, 3)) * [0.5, 2.0, 0.001]
 
 
