@@ -15,11 +15,12 @@ from gateway.logio import open_writer, read_log
 from gateway.replay import replay
 from gateway.synthetic import generate
 from vdyn.cli import main
-from vdyn.config import Config
+from vdyn.config import Config, load_config
 
 DATA = Path(__file__).resolve().parent.parent / "data"
 GOLDEN_IN = DATA / "golden_input.log"
 GOLDEN_OUT = DATA / "golden_output.log"
+GOLDEN_CONFIG = DATA / "golden_config.toml"
 CODEC = Codec()
 
 
@@ -82,7 +83,7 @@ def test_all_copies_the_input_in_time_order(tmp_path, log_in):
 
 def _golden_regenerate():
     _write(GOLDEN_IN, _golden_frames())
-    replay(GOLDEN_IN, GOLDEN_OUT, Config())
+    replay(GOLDEN_IN, GOLDEN_OUT, load_config(GOLDEN_CONFIG))
 
 
 def test_golden_replay(tmp_path):
@@ -91,7 +92,7 @@ def test_golden_replay(tmp_path):
     if os.environ.get("VDYN_REGEN_GOLDEN") == "1":
         _golden_regenerate()
     out = tmp_path / "out.log"
-    replay(GOLDEN_IN, out, Config())
+    replay(GOLDEN_IN, out, load_config(GOLDEN_CONFIG))
     ref = list(can.LogReader(str(GOLDEN_OUT)))
     got = list(can.LogReader(str(out)))
     assert len(got) == len(ref)
@@ -107,7 +108,7 @@ def test_golden_replay(tmp_path):
 
 
 def test_golden_log_exercises_the_faults(tmp_path):
-    s = replay(GOLDEN_IN, tmp_path / "o.log", Config()).stats
+    s = replay(GOLDEN_IN, tmp_path / "o.log", load_config(GOLDEN_CONFIG)).stats
     assert s["rejected"]["crc"] >= 5 and s["rejected"]["repeated"] == 1
     status = [CODEC.decode(m)["Status"] for m in can.LogReader(str(GOLDEN_OUT))
               if m.arbitration_id == CODEC.layout("VDYN_RL").frame_id]
