@@ -1,10 +1,7 @@
 """Helpers for the live (multi-process) tests of the gateway and the rig.
 
-Import the fixtures into a test module with ``from tests.live_conftest import *``-free style::
-
-    from live_conftest import procs, free_port, ...      (see the test modules)
-
-Every process is started through :class:`Processes`, which stops each child **by PID** (SIGTERM,
+Test modules import the helpers with ``from live_conftest import free_port, ...`` (tests/ is put
+on sys.path by tests/conftest.py, which also provides the ``procs`` fixture). Every process is started through :class:`Processes`, which stops each child **by PID** (SIGTERM,
 then SIGKILL) at teardown, also when the test fails. The bus between processes is the
 python-can-remote broker (``vdyn broker``) on 127.0.0.1, or SocketCAN ``vcan0`` when
 ``VDYN_TEST_CAN=socketcan`` and the interface exists.
@@ -12,7 +9,6 @@ python-can-remote broker (``vdyn broker``) on 127.0.0.1, or SocketCAN ``vcan0`` 
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import socket
@@ -35,7 +31,15 @@ def free_port() -> int:
 
 
 def use_vcan() -> bool:
-    return os.environ.get("VDYN_TEST_CAN") == "socketcan" and Path("/sys/class/net/vcan0").exists()
+    """True when the live tests are asked to run on SocketCAN (``VDYN_TEST_CAN=socketcan``);
+    they then skip, cleanly, on a machine without ``vcan0`` (see :func:`require_bus`)."""
+    return os.environ.get("VDYN_TEST_CAN") == "socketcan"
+
+
+def require_bus() -> None:
+    """Skip when SocketCAN was asked for but ``vcan0`` does not exist."""
+    if use_vcan() and not Path("/sys/class/net/vcan0").exists():
+        pytest.skip("VDYN_TEST_CAN=socketcan but there is no vcan0 on this machine")
 
 
 def child_env() -> dict[str, str]:
@@ -96,30 +100,6 @@ def start_broker(procs: Processes, port: int = 0) -> tuple[subprocess.Popen[str]
         proc.kill()
         raise RuntimeError(f"broker did not start: {url!r} {proc.stderr.read()}")
     return proc, url
-
-
-def can_table(url: str | None) -> dict[str, Any]:
-    if use_vcan() or url is None:
-        return {"interface": "socketcan", "channel": "vcan0"}
-    return {"interface": "remote", "channel": url, "preserve_timestamps": True}
-
-
-def toml_value(v: Any) -> str:
-    return json.dumps(v) if not isinstance(v, bool) else ("true" if v else "false")
-
-
-def write_config(path: Path, can: dict[str, Any], zenoh_port: int | None = None,
-                 extra: str = "") -> Path:
-    """A gateway/rig config on the given bus; Zenoh listening on 127.0.0.1:zenoh_port
-    (disabled when None)."""
-    lines = ["[can]"] + [f"{k} = {toml_value(v)}" for k, v in can.items()]
-    if zenoh_port is None:
-        lines += ["[zenoh]", "enabled = false"]
-    else:
-        lines += ["[zenoh]", "enabled = true",
-                  f'listen = ["tcp/127.0.0.1:{zenoh_port}"]', 'key_prefix = "vdyn/test"']
-    path.write_text("\n".join(lines) + "\n" + extra)
-    return path
 
 
 def wait_for(predicate, timeout: float, step: float = 0.05) -> bool:

@@ -21,7 +21,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
-from live_conftest import free_port, use_vcan
+from live_conftest import free_port, require_bus, use_vcan
 
 from hil.demo import Lab
 from hil.rig import collect, score
@@ -37,6 +37,7 @@ LISTENER = str(Path(__file__).with_name("zenoh_listener.py"))
 
 @pytest.fixture(scope="module")
 def lab(tmp_path_factory):
+    require_bus()
     workdir = tmp_path_factory.mktemp("lab")
     with Lab(workdir, prefix="vdyn/hil") as lab:
         if use_vcan():
