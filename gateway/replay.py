@@ -143,6 +143,8 @@ def _assemble(input_path: str, config: Config, conn) -> None:
         batch.extend(asm.flush())
         conn.send(("cycles", batch, asm.clock))
         conn.send(("end", (n_in, asm.counts, asm.stats), None))
+    except (KeyboardInterrupt, BrokenPipeError):
+        pass  # the parent stops too (Ctrl-C reaches the whole process group) or has stopped
     except VdynError as err:
         conn.send(("error", err, None))
     except Exception as err:  # noqa: BLE001 - reported, never a traceback on the console
