@@ -98,6 +98,7 @@ def _parts(path: Path, cycles: int) -> dict[str, float]:
     return {"read_us_per_cycle": t_read / c * 1e6,
             "processor_us_per_cycle": t_proc / c * 1e6,
             "bank_us_per_step": t_bank * 1e6,
+            "processor_without_bank_us_per_cycle": t_proc / c * 1e6 - t_bank * 1e6,
             "write_us_per_cycle": t_write / c * 1e6}
 
 
