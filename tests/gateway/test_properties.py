@@ -105,10 +105,10 @@ def _check_outputs(results):
 
 
 @SETTINGS
-@given(mutations())
-def test_bad_input_never_escapes(bus, edits):
+@given(mutations(), st.sampled_from(["srukf", "srukf_xo", "ekf"]))
+def test_bad_input_never_escapes(bus, edits, kind):
     frames = _apply(edits)
-    results, proc = bus.run_all(frames)
+    results, proc = bus.run_all(frames, {"estimator": {"kind": kind}})
     _check_outputs(results)
     assert len(results) >= 0.8 / 0.004 - 2
     st_ = proc.stats
