@@ -163,6 +163,23 @@ def _compile_packer(layout: MessageLayout):
     return scope["_pack"]
 
 
+def _compile_frame_packer(layout: MessageLayout):
+    """``(values..., counter) -> protected payload bytes``: the packer of
+    :func:`_compile_packer` fused with the E2E protection (one call per output frame). The
+    counter goes in one step back and the library's default "increment, then CRC" (data ID mode
+    BOTH) puts it right; keyword arguments would cost autosar-e2e 0.8 us a call."""
+    pack = _compile_packer(layout)
+    args = ", ".join(f"v{k}" for k in range(len(layout.signals)))
+    src = (f"def _frame({args}, counter):\n"
+           f"    data = bytearray(pack({args}, (counter - 1) % {COUNTER_MODULO})"
+           f".to_bytes({layout.length}, 'little'))\n"
+           f"    protect(data, {layout.frame_id})\n"
+           f"    return data\n")
+    scope: dict = {"pack": pack, "protect": e2e_p01_protect}
+    exec(compile(src, f"<frame {layout.name}>", "exec"), scope)  # noqa: S102
+    return scope["_frame"]
+
+
 def fast_message(timestamp: float, frame_id: int, data: bytearray,
                  extended: bool = False) -> can.Message:
     """A received-style classic data frame, equal to ``can.Message(timestamp=..., data=...)``
@@ -202,6 +219,7 @@ class Codec:
         self.by_id: dict[int, MessageLayout] = {m.frame_id: m for m in self.layouts}
         self._decoders = {m.frame_id: _compile_decoder(m) for m in self.layouts}
         self._packers = {m.frame_id: _compile_packer(m) for m in self.layouts}
+        self._frame_packers = {m.frame_id: _compile_frame_packer(m) for m in self.layouts}
 
     def decoder(self, frame_id: int):
         """The compiled decoder of a message: payload as a little-endian int -> values."""
@@ -211,6 +229,10 @@ class Codec:
         """The compiled packer of a message: ``(values..., counter) -> payload int``; values
         clipped into the DBC range, a non-finite value encodes as 0 (clipped)."""
         return self._packers[frame_id]
+
+    def frame_packer(self, frame_id: int):
+        """``(values..., counter) -> bytearray``: packed, clipped and E2E protected."""
+        return self._frame_packers[frame_id]
 
     def protect(self, frame_id: int, payload: int, length: int) -> bytearray:
         """Payload int to bytes, E2E Profile 1 CRC filled in."""

@@ -74,7 +74,7 @@ class Mode(IntEnum):
     LIMP = 3  # no body IMU: the cycle is paced by time and the wheel frames
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class CycleResult:
     """One processed cycle: the frames to send and the estimates (corners FL FR RL RR)."""
 
@@ -148,7 +148,7 @@ def new_state(config: Config, backend: str | None = None,
         if order != want:
             raise DbcError(f'{codec.path}: message "{name}" must have the signals '
                            f'{", ".join(want)} in this order (bits), not {", ".join(order)}')
-        outs.append((layout.frame_id, layout.length, codec.packer(layout.frame_id)))
+        outs.append((layout.frame_id, layout.length, codec.frame_packer(layout.frame_id)))
     return ProcessorState(config, codec, asm, bank, (pos[:, 0] - g.imu_position[0]).tolist(),
                           (pos[:, 1] - g.imu_position[1]).tolist(), outs[:4], outs[4])
 
@@ -304,14 +304,13 @@ def _encode(state: ProcessorState, cyc: Cycle, out: tuple, status: list[int], mo
     """VDYN_FL..RR and VDYN_STATUS of a cycle; values clipped into the DBC range by the
     compiled packers (a non-finite value is sent as 0 with Status INVALID).
     ``out`` = (body_vel, wheel_vel, tire_force, reset) as lists."""
-    protect = state.codec.protect
     counter = state.cycle_count
     t = cyc.t
     frames = []
     bv, wv, tf, reset = out
-    for c, (frame_id, length, pack) in enumerate(state.out_corner):
-        payload = pack(status[c], bv[c], wv[c], tf[c], counter)  # DBC order: Status, Body,...
-        frames.append(fast_message(t, frame_id, protect(frame_id, payload, length)))
+    for c, (frame_id, _, pack) in enumerate(state.out_corner):
+        data = pack(status[c], bv[c], wv[c], tf[c], counter)  # DBC order: Status, Body,...
+        frames.append(fast_message(t, frame_id, data))
     asm = state.assembler
     missing = 0
     data = cyc.data
@@ -324,11 +323,11 @@ def _encode(state: ProcessorState, cyc: Cycle, out: tuple, status: list[int], mo
         missing |= 1 << SPEED
     reset_mask = reset[0] | reset[1] << 1 | reset[2] << 2 | reset[3] << 3
     proc = round(latency_us) if math.isfinite(latency_us) else 4095
-    frame_id, length, pack = state.out_status
-    payload = pack(int(mode), counter & 0xFFFF, proc, missing, (cyc.rejected | bad_signal) & 0x7F,
-                   reset_mask, int(fallback),
-                   int(latency_us > state.config.estimator.sample_time * 1e6), counter)
-    frames.append(fast_message(t, frame_id, protect(frame_id, payload, length)))
+    frame_id, _, pack = state.out_status
+    data = pack(int(mode), counter & 0xFFFF, proc, missing, (cyc.rejected | bad_signal) & 0x7F,
+                reset_mask, int(fallback),
+                int(latency_us > state.config.estimator.sample_time * 1e6), counter)
+    frames.append(fast_message(t, frame_id, data))
     return frames
 
 

@@ -166,3 +166,15 @@ def test_dbc_fixtures_that_break_the_contract(fixture, match):
     path = DEFAULT_DBC.parent.parent / "tests" / "data" / "dbc" / fixture
     with pytest.raises(DbcError, match=f"{fixture}: {match}"):
         load_layouts(path)
+
+
+@given(frames())
+def test_fused_frame_packer_equals_encode(case):
+    name, values, counter, t = case
+    layout = CODEC.layout(name)
+    clipped = [min(max(values[s.name], s.minimum), s.maximum) for s in layout.signals]
+    fused = CODEC.frame_packer(layout.frame_id)(*clipped, counter)
+    assert bytes(fused) == bytes(CODEC.encode(name, dict(zip([s.name for s in layout.signals],
+                                                             clipped, strict=True)),
+                                              counter, t).data)
+    assert Codec.crc_ok(layout.frame_id, fused)
