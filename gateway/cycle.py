@@ -39,6 +39,7 @@ from estimator.params import CORNERS
 from gateway.checks import FrameStatus, MessageChecker
 from gateway.codec import Codec
 from vdyn.config import ChecksConfig
+from vdyn.errors import ConfigError
 
 #: input indices; also the bit numbers of VDYN_STATUS.Missing / .Rejected
 WHEEL = tuple(range(4))
@@ -78,9 +79,8 @@ class Assembler:
         self.period = sample_time
         self.cfg = checks
         if checks.close_after + checks.bind_early > sample_time:
-            from vdyn.errors import ConfigError
             raise ConfigError(f'keys "checks.close_after" + "checks.bind_early" must not exceed '
-                              f"the sample time {sample_time}", "checks.close_after")
+                              f'"estimator.sample_time" ({sample_time})', "checks.close_after")
         self.counts: Counter = Counter()
         self.checkers: dict[int, tuple[int, MessageChecker]] = {}
         for i, name in enumerate(INPUT_NAMES):

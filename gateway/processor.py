@@ -51,7 +51,7 @@ from estimator.model import PredictionModel
 from gateway.codec import Codec, fast_message
 from gateway.cycle import IMU, OBSTACLE, SPEED, WHEEL, Assembler, Cycle
 from vdyn.config import Config
-from vdyn.errors import DbcError
+from vdyn.errors import ConfigError, DbcError
 
 
 CORNER_MESSAGES = ("VDYN_FL", "VDYN_FR", "VDYN_RL", "VDYN_RR")
@@ -133,7 +133,10 @@ def new_state(config: Config, backend: str | None = None,
     """The initial state for ``config`` (bank of ``config.estimator.kind``)."""
     codec = codec or Codec()
     use_obstacle = config.estimator.kind == "srukf_xo"
-    asm = Assembler(codec, config.checks, config.estimator.sample_time, use_obstacle)
+    try:
+        asm = Assembler(codec, config.checks, config.estimator.sample_time, use_obstacle)
+    except ConfigError as err:  # a check across tables: name the file
+        raise ConfigError(f"{config.source}: {err}", err.key) from err
     bank = EstimatorBank(config.estimator, config.corners, backend=backend or default_backend(),
                          models=models)
     g = config.geometry

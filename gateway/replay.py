@@ -200,6 +200,9 @@ def _replay_parallel(input_path: str | Path, output_path: str | Path, config: Co
                 progress(t_last - t_first, state.counters["cycles"])
         if writer is None:
             writer = open_writer(output_path)
+    except BaseException:
+        child.terminate()  # it may be blocked on a full pipe: do not wait for it
+        raise
     finally:
         if writer is not None:
             writer.stop()

@@ -145,6 +145,10 @@ def test_missing_file_unknown_suffix_and_bad_config(tmp_path, log_in, capsys):
     assert main(["replay", str(log_in), "-o", str(tmp_path / "o.log"), "--config",
                  str(cfg)]) == 2
     assert 'bad.toml: key "checks.recover_cycles" must be >= 1' in capsys.readouterr().err
+    cfg.write_text("[checks]\nclose_after = 0.0039\n")
+    assert main(["replay", str(log_in), "-o", str(tmp_path / "o.log"), "--config",
+                 str(cfg)]) == 2
+    assert 'bad.toml: keys "checks.close_after" + "checks.bind_early"' in capsys.readouterr().err
 
 
 def test_cli_exit_code_in_a_real_process(tmp_path):
@@ -175,3 +179,17 @@ def test_two_process_replay_reports_bad_logs(tmp_path):
     with pytest.raises(LogFormatError, match="bad.asc: not a CAN log"):
         replay_parallel(bad, tmp_path / "o.log", Config())
     assert not (tmp_path / "o.log").exists()
+
+
+def test_two_process_replay_config_error_is_quick(tmp_path, log_in):
+    import time
+
+    from gateway.replay import replay_parallel
+    from vdyn.config import config_from_dict
+    from vdyn.errors import ConfigError
+
+    bad = config_from_dict({"checks": {"close_after": 0.0039}}, "bad.toml")
+    t0 = time.monotonic()
+    with pytest.raises(ConfigError, match="bad.toml"):
+        replay_parallel(log_in, tmp_path / "o.log", bad)
+    assert time.monotonic() - t0 < 8.0  # the reader process is stopped, not waited for
