@@ -158,7 +158,10 @@ class EstimatorConfig:
     fmu: str = ""
     sample_time: float = 0.004
     measurement_noise: tuple[float, ...] = (0.3, 0.2, 0.001)
-    process_noise: tuple[float, ...] = (1e-5, 4e-3, 1e-5, 4e-2, 5e-4)
+    # tuned by `vdyn tune` over a mix of roads, plants and perturbed vehicles
+    # (hil/data/tuned_srukf.toml)
+    process_noise: tuple[float, ...] = (
+        2.05376e-09, 4.19223e-07, 4.32658e-07, 0.00343303, 0.0113072)
     initial_covariance_factor: float = 10.0
     sigma_alpha: float = 1.0
     sigma_beta: float = 2.0

@@ -140,7 +140,7 @@ def print_tables(t2: dict, t4: dict) -> None:
 
 def run_command(args: argparse.Namespace) -> int:
     config = load_config(args.config)
-    rep = Reporter(12, quiet=False)
+    rep = Reporter(8)
     keep: dict | None = {} if args.plots else None
     t2 = table2(config, args.duration, rep, keep)
     t4 = table4(config, args.duration, rep, keep)
