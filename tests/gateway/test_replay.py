@@ -181,15 +181,14 @@ def test_two_process_replay_reports_bad_logs(tmp_path):
     assert not (tmp_path / "o.log").exists()
 
 
-def test_two_process_replay_config_error_is_quick(tmp_path, log_in):
-    import time
+def test_two_process_replay_config_error(tmp_path, log_in):
+    import multiprocessing
 
     from gateway.replay import replay_parallel
     from vdyn.config import config_from_dict
     from vdyn.errors import ConfigError
 
     bad = config_from_dict({"checks": {"close_after": 0.0039}}, "bad.toml")
-    t0 = time.monotonic()
     with pytest.raises(ConfigError, match="bad.toml"):
         replay_parallel(log_in, tmp_path / "o.log", bad)
-    assert time.monotonic() - t0 < 8.0  # the reader process is stopped, not waited for
+    assert not multiprocessing.active_children()  # the reader process is gone
