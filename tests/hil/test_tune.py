@@ -1,0 +1,32 @@
+"""vdyn tune on a tiny budget writes a loadable config with a better Q."""
+
+import json
+
+import pytest
+
+from hil.tune import INITIAL_Q, LOG_BOUNDS, WEIGHTS
+from vdyn.cli import main
+from vdyn.config import load_config
+
+
+def test_tune_tiny_budget_writes_a_loadable_config(tmp_path, capsys):
+    out = tmp_path / "tuned.toml"
+    code = main(["tune", "--scenarios", "iso-b-20", "sweep", "--duration", "2.5",
+                 "--maxiter", "1", "--popsize", "1", "--polish", "4", "--workers", "2",
+                 "-o", str(out), "--json"])
+    assert code == 0
+    res = json.loads(capsys.readouterr().out)
+    cfg = load_config(out)
+    assert cfg.estimator.kind == "srukf"
+    assert cfg.estimator.process_noise == pytest.approx(res["process_noise"], rel=1e-5)
+    for q, (lo, hi) in zip(res["process_noise"], LOG_BOUNDS, strict=True):
+        assert 10**lo * 0.999 <= q <= 10**hi * 1.001
+    # the start point is in the population, so the cost cannot get worse than the initial Q
+    before = sum((1 - v) / WEIGHTS[k] for k, v in res["r2_before"].items())
+    after = sum((1 - v) / WEIGHTS[k] for k, v in res["r2_after"].items())
+    assert after <= before + 1e-9
+    assert tuple(res["process_noise"]) != INITIAL_Q
+
+
+def test_tune_refuses_unknown_scenarios(tmp_path):
+    assert main(["tune", "--scenarios", "nowhere", "-o", str(tmp_path / "x.toml")]) == 2
