@@ -17,6 +17,7 @@ Figures (all measured in this run; the machine is shared, so the ratios are what
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import tempfile
 import time
@@ -68,6 +69,14 @@ def _codec_figures(frames, repeat: int) -> dict[str, float]:
 
 
 def _parts(path: Path, cycles: int) -> dict[str, float]:
+    gc.disable()  # as replay does: a whole log in memory makes every full collection slow
+    try:
+        return _measure_parts(path, cycles)
+    finally:
+        gc.enable()
+
+
+def _measure_parts(path: Path, cycles: int) -> dict[str, float]:
     t0 = time.perf_counter()
     frames = list(read_log(path))
     t_read = time.perf_counter() - t0
