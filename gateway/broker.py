@@ -56,6 +56,9 @@ def url_of(server: Any) -> str:
 
 def run(args: argparse.Namespace) -> int:
     server = make_server(args.port, args.channel)
+    if args.priority:                  # before any thread starts: they all inherit it
+        from gateway.rt import apply_realtime
+        apply_realtime(priority=args.priority)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
@@ -81,4 +84,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--port", type=int, default=DEFAULT_PORT,
                    help=f"TCP port on 127.0.0.1 (default {DEFAULT_PORT}; 0 = any free port)")
     p.add_argument("--channel", default=CHANNEL, help="virtual channel name (default %(default)s)")
+    p.add_argument("--priority", type=int, default=0, metavar="N",
+                   help="SCHED_FIFO priority 1..99 when permitted (default 0: normal)")
     p.set_defaults(func=run)

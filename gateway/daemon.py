@@ -115,7 +115,8 @@ class Gateway:
         self.proc.warm_up()
         if not self.connect(first=True):
             return self.summary()
-        self.pub.start()
+        self.pub.start()                  # its threads keep normal scheduling; the CAN loop:
+        rt.apply_realtime(self.gw.affinity, self.gw.priority, self.gw.lock_memory)
         self.gc.start()
         self.notifier.ready(f"bus {self.config.can.get('channel')} open, filters warm")
         log.info("ready on %s %s", self.config.can.get("interface"), self.config.can.get("channel"))
@@ -185,8 +186,6 @@ def run(args: argparse.Namespace) -> int:
     gateway = Gateway(config)
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: gateway.stop_event.set())
-    rt.apply_realtime(config.gateway.affinity, config.gateway.priority,
-                      config.gateway.lock_memory)
     summary = gateway.run()
     lat = summary["latency_us"]
     print(f"vdyn gateway: stopped: {summary['cycles']} cycles, latency p50 {lat['p50']} us "

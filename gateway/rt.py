@@ -58,7 +58,9 @@ def limit_blas_threads() -> bool:
 def apply_realtime(affinity: tuple[int, ...] = (), priority: int = 0,
                    lock_memory: bool = False) -> dict[str, str]:
     """Apply the requested real-time options; returns option -> "ok" or the reason it was not
-    applied (never raises)."""
+    applied (never raises). Affinity and SCHED_FIFO apply to the calling thread and the threads
+    it starts afterwards (Linux ``pid 0``), so threads started before stay at normal
+    scheduling; mlockall applies to the process."""
     report: dict[str, str] = {}
     if affinity:
         try:

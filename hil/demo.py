@@ -3,7 +3,8 @@
 Starts, as separate processes, ``vdyn broker`` (a virtual CAN bus on 127.0.0.1), ``vdyn gateway``
 on that bus (Zenoh on a free loopback port, sd_notify to a socket of the demo so it waits for
 READY=1: filters compiled and warm, bus open), ``vdyn monitor`` when stdout is a terminal, and
-``vdyn rig`` for the scenario. It ends with the rig's R² table and the latency summary of both
+``vdyn rig`` for the scenario (broker, gateway loop and rig at SCHED_FIFO priority 20 when
+permitted, as the unit runs the service; normal scheduling otherwise). It ends with the rig's R² table and the latency summary of both
 the rig (from VDYN_STATUS) and the gateway (its own record), and stops every child by PID,
 also on Ctrl-C or an error. Without a terminal (CI) it runs the same, without the monitor.
 
@@ -42,13 +43,14 @@ class Lab:
     that stops every child by PID on exit."""
 
     def __init__(self, workdir: Path, prefix: str = "vdyn/demo", zenoh: bool = True,
-                 extra_config: str = "") -> None:
+                 extra_config: str = "", priority: int = 20) -> None:
         self.workdir = Path(workdir)
         self.children: list[subprocess.Popen[str]] = []
         self.env = single_thread_env()
         self.env["PYTHONUNBUFFERED"] = "1"
         self.zenoh_port = free_port() if zenoh else None
         self.prefix, self.extra = prefix, extra_config
+        self.priority = priority       # SCHED_FIFO for broker, gateway loop, rig when permitted
         self.config: Path | None = None
         self.broker: subprocess.Popen[str] | None = None
         self.gateway: subprocess.Popen[str] | None = None
@@ -103,7 +105,8 @@ class Lab:
             self._notify.close()
 
     def start_broker(self, port: int = 0) -> str:
-        self.broker = self.start(["broker", "--port", str(port)])
+        self.broker = self.start(["broker", "--port", str(port), "--priority",
+                                  str(self.priority)])
         url = self.broker.stdout.readline().strip()
         if not url.startswith("ws://127.0.0.1:"):
             raise HilError(f"vdyn broker did not start: {self.errors('broker')}")
@@ -120,6 +123,7 @@ class Lab:
         else:
             lines += [f'listen = ["tcp/127.0.0.1:{self.zenoh_port}"]',
                       f'key_prefix = "{self.prefix}"']
+        lines += ["[gateway]", f"priority = {self.priority}"]
         self.config = self.workdir / "lab.toml"
         self.config.write_text("\n".join(lines) + "\n" + self.extra)
         return self.config
@@ -156,7 +160,7 @@ class Lab:
 
     def run_rig(self, scenario: str, duration: float, timeout: float = 300.0) -> dict[str, Any]:
         rig = self.start(["rig", scenario, "--config", str(self.config), "--duration",
-                          str(duration), "--json"])
+                          str(duration), "--priority", str(self.priority), "--json"])
         out, _ = rig.communicate(timeout=timeout)
         if rig.returncode != 0:
             raise HilError(f"vdyn rig failed: {self.errors('rig')}")

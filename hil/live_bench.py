@@ -2,7 +2,8 @@
 
 ``vdyn broker`` and ``vdyn gateway`` run as separate processes (as in the HIL tests); this
 process is the vehicle: it simulates the scenario and plays it in real time on the broker's bus
-(``hil.rig.drive``) for 20 s (5 s with ``--quick``). Reported:
+(``hil.rig.drive``) for 20 s (5 s with ``--quick``). Broker, gateway loop and player run at
+SCHED_FIFO 20 when permitted (as the unit runs the service), else normally. Reported:
 
 - ``gateway_latency_us`` {p50, p99, max}: the gateway's own per-cycle record (last input frame
   received → its output frames handed to the bus), from its final summary;
@@ -18,6 +19,7 @@ process is the vehicle: it simulates the scenario and plays it in real time on t
 from __future__ import annotations
 
 import argparse
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -25,6 +27,7 @@ from typing import Any
 
 import can
 
+from gateway.rt import apply_realtime
 from hil.demo import Lab
 from hil.rig import drive
 from vdyn.config import load_config
@@ -59,11 +62,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         baseline = _baseline_us(config, sim)
         bus = can.Bus(**dict(config.can))
         window: list[float] = []
+        policy = os.sched_getscheduler(0), os.sched_getparam(0)
+        apply_realtime(priority=lab.priority)        # the vehicle side, as in the rig
         try:
             u0 = lab.gateway_usage()
             rig = drive(bus, sim, config.estimator.sample_time, 1.0, window)
             u1 = lab.gateway_usage()
         finally:
+            os.sched_setscheduler(0, *policy)
             bus.shutdown()
         summary = lab.stop_gateway()
     cpu = 100.0 * (u1["cpu_s"] - u0["cpu_s"]) / (window[1] - window[0])

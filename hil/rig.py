@@ -150,12 +150,16 @@ def play(bus: can.BusABC, cycles: Sequence[Sequence[can.Message]], dt: float,
 
 
 def run_rig(scenario: str, config_path: str | None, duration: float, seed: int | None,
-            skip: float) -> dict[str, Any]:
-    """Simulate ``scenario``, drive it on the bus of the config, score the answers."""
+            skip: float, priority: int = 0) -> dict[str, Any]:
+    """Simulate ``scenario``, drive it on the bus of the config, score the answers;
+    ``priority``: SCHED_FIFO for the real-time part when permitted."""
     config = load_config(config_path)
     from hil.simulate import simulate
     sim = simulate(scenario, duration, config, seed)
     bus = can.Bus(**dict(config.can))
+    if priority:
+        from gateway.rt import apply_realtime
+        apply_realtime(priority=priority)          # the receiver thread inherits it
     try:
         return {"scenario": scenario, **drive(bus, sim, config.estimator.sample_time, skip)}
     finally:
@@ -170,6 +174,7 @@ def drive(bus: can.BusABC, sim: Any, dt: float, skip: float,
     receiver.start()
     gc.collect()
     gc.freeze()
+    gc.disable()                      # no collection pause inside the real-time part
     switch = sys.getswitchinterval()
     sys.setswitchinterval(0.0005)
     try:
@@ -182,6 +187,7 @@ def drive(bus: can.BusABC, sim: Any, dt: float, skip: float,
     finally:
         receiver.stop.set()
         receiver.join(2.0)
+        gc.enable()
         gc.unfreeze()
         sys.setswitchinterval(switch)
     est = collect(receiver.frames, base, len(sim.t), dt, arrivals=receiver.arrivals)
@@ -221,7 +227,8 @@ def print_report(res: dict[str, Any], out: Any = sys.stdout) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    res = run_rig(args.scenario, args.config, args.duration, args.seed, args.skip)
+    res = run_rig(args.scenario, args.config, args.duration, args.seed, args.skip,
+                  args.priority)
     if args.json:
         print(json.dumps(res), flush=True)
     else:
@@ -237,5 +244,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=None, help="simulation seed")
     p.add_argument("--skip", type=float, default=1.0,
                    help="seconds of filter convergence left out of R² (default %(default)s)")
+    p.add_argument("--priority", type=int, default=0, metavar="N",
+                   help="SCHED_FIFO priority 1..99 for the real-time part, when permitted "
+                        "(default 0: normal scheduling)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
