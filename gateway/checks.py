@@ -74,13 +74,14 @@ FRAME_CAUSE = {
 SIGNAL_CAUSE = {SignalStatus.OUT_OF_RANGE: "range", SignalStatus.STUCK: "stuck"}
 
 
-def _compile_range_check(ranges: tuple[tuple[float, float], ...]):
-    """``values -> tuple of bool``: each value inside its DBC [minimum, maximum] (generated)."""
+def _compile_decode_check(decode, ranges: tuple[tuple[float, float], ...]):
+    """``payload int -> (values, in range)``: the codec's decoder and, per value, whether it lies
+    inside its DBC [minimum, maximum] (generated: one call per frame)."""
     terms = [f"{lo!r} <= v[{k}] <= {hi!r}" for k, (lo, hi) in enumerate(ranges)]
-    src = f"def _in_range(v):\n    return ({', '.join(terms)},)\n"
-    scope: dict = {}
-    exec(compile(src, "<range check>", "exec"), scope)  # noqa: S102 - generated above
-    return scope["_in_range"]
+    src = f"def _decode_check(p):\n    v = decode(p)\n    return v, ({', '.join(terms)},)\n"
+    scope: dict = {"decode": decode}
+    exec(compile(src, "<decode check>", "exec"), scope)  # noqa: S102 - generated above
+    return scope["_decode_check"]
 
 
 class MessageChecker:
@@ -98,7 +99,7 @@ class MessageChecker:
                  "max_bad", "stuck_frames", "counts", "last_counter", "bad", "unhealthy",
                  "last_seen",
                  "last_used", "values", "signal_ok", "_decode", "_ranges", "_moving_idx",
-                 "_in_range",
+                 "_decode_check",
                  "_last_raw", "_same")
 
     def __init__(self, layout: MessageLayout, codec: Codec, config: ChecksConfig,
@@ -116,7 +117,7 @@ class MessageChecker:
         self._ranges = tuple((s.minimum, s.maximum) for s in layout.signals)
         self._moving_idx = tuple(k for k, s in enumerate(layout.signals)
                                  if s.name in MOVING_SIGNALS and config.stuck_frames > 0)
-        self._in_range = _compile_range_check(self._ranges)
+        self._decode_check = _compile_decode_check(self._decode, self._ranges)
         n = len(layout.signals)
         self.last_counter: int | None = None
         self.bad = 0
@@ -183,8 +184,8 @@ class MessageChecker:
                     return self._reject(FrameStatus.UNHEALTHY, False)
                 self.unhealthy = False
         self.last_used = t
-        self.values = values = self._decode(int.from_bytes(data, "little"))
-        ok = self._in_range(values)
+        values, ok = self._decode_check(int.from_bytes(data, "little"))
+        self.values = values
         if self._moving_idx:
             ok = self._stuck(values, ok)
         if False in ok:
