@@ -1,10 +1,13 @@
 """The compiled kernels equal the NumPy reference filters (hypothesis, random states/inputs)."""
 
+import copy
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from estimator import quarter_car as qc
 from estimator.bank import EstimatorBank
 from estimator.params import EstimatorConfig, VehicleParams
 
@@ -54,18 +57,32 @@ def sigmas(kind, S):
     return np.sqrt(np.sum(S**2, axis=2))
 
 
-def assert_close(a, b, prior, tol=1e-12):
-    """Agreement relative to the size of what the step combined: the larger of the posterior
-    and the prior (an update can cancel most of a large prior state or factor)."""
+def predicted(ref, y, valid, speed, xo):
+    """(x^-, sigma^-) of the reference filters' time update, without touching them."""
+    xs, sig = [], []
+    for c, f in enumerate(ref._filters):
+        g = copy.deepcopy(f)
+        if ref.kind == "ekf":
+            g.u = g.damper.update(y[c, 2], valid[c, 2])
+        g.predict(abs(speed), xo[c] if ref.kind == "srukf_xo" else 0.0)
+        xs.append(g.x)
+        sig.append(np.sqrt(np.diagonal(g.P)))
+    return np.array(xs), np.array(sig)
+
+
+def assert_close(a, b, prior, pred, tol=1e-12):
+    """State and covariance agree relative to the size of what the step combined: the largest
+    of posterior, prior and prediction. (The update's rank-1 downdates turn rounding differences
+    of its inputs into errors of the order eps * P^-; relative to a posterior that is 1e4 times
+    smaller that is no longer 1e-12, for either implementation.)"""
     xa, Sa = internal(a)
     xb, Sb = internal(b)
-    sig = np.maximum(sigmas(a.kind, Sb), sigmas(a.kind, prior[1]))
-    if a.kind == "ekf":
-        assert np.all(np.abs(Sa - Sb) <= tol * sig[:, :, None] * sig[:, None, :])
-    else:
-        assert np.all(np.abs(Sa - Sb) <= tol * sig[:, :, None])
+    sig = np.maximum(np.maximum(sigmas(a.kind, Sb), sigmas(a.kind, prior[1])), pred[1])
+    if a.kind != "ekf":
         assert np.all(np.triu(Sa, 1) == 0.0)
-    scale = np.maximum(np.maximum(np.abs(xb), np.abs(prior[0])), sig)
+        Sa, Sb = Sa @ Sa.transpose(0, 2, 1), Sb @ Sb.transpose(0, 2, 1)
+    assert np.all(np.abs(Sa - Sb) <= tol * sig[:, :, None] * sig[:, None, :])
+    scale = np.maximum.reduce([np.abs(xb), np.abs(prior[0]), np.abs(pred[0]), sig])
     assert np.all(np.abs(xa - xb) <= tol * scale)
 
 
@@ -84,12 +101,16 @@ def test_compiled_step_equals_numpy(banks, seed, speed):
     aux = np.column_stack([rng.normal(scale=0.01, size=4), rng.integers(0, 3, size=4),
                            rng.normal(scale=0.2, size=4)]).astype(float)
     set_state(banks, x, S, aux)
-    y = rng.normal(size=(4, 3)) * [2.0, 10.0, 0.01]
     valid = rng.random((4, 3)) < 0.7
     xo = rng.normal(scale=0.3, size=4)
     ref, fast = banks
     for _ in range(3):
+        # data the filter can believe: a state drawn from its estimate, measured with noise
+        x_true = x + np.einsum("cij,cj->ci", S, rng.normal(size=(4, 5)))
+        y = np.array([qc.measurements(x_true[c], speed, xo[c], CORNERS[c]) for c in range(4)])
+        y += rng.normal(size=(4, 3)) * 2.0 * MEAS_STD
         prior = internal(ref)
+        pred = predicted(ref, y, valid, speed, xo)
         a = fast.step(y, valid, speed, xo)
         b = ref.step(y, valid, speed, xo)
         np.testing.assert_array_equal(a.reset, b.reset)
@@ -98,12 +119,13 @@ def test_compiled_step_equals_numpy(banks, seed, speed):
         y_scale = np.max(np.where(valid, np.abs(y), 0.0) / MEAS_STD, axis=1)
         assert np.all(np.abs(np.sqrt(a.nis) - np.sqrt(b.nis)) <= 1e-12 * np.maximum(1, y_scale))
         np.testing.assert_allclose(a.tire_force, b.tire_force, rtol=0, atol=1e-12 * 3000.0)  # N
-        np.testing.assert_allclose(a.std, b.std, rtol=1e-12)
-        assert_close(fast, ref, prior)
-        # compare step by step: restart the compiled filter from the reference's state (random
-        # states are far from consistent with the data, so rounding differences amplify)
-        fast._compiled.x[:], fast._compiled.S[:] = internal(ref)
-        y = y + rng.normal(size=(4, 3)) * [0.5, 2.0, 0.001]
+        assert np.all(np.abs(a.std - b.std) <= 1e-12 * np.maximum(b.std, pred[1]))
+        assert_close(fast, ref, prior, pred)
+        # compare step by step: restart the compiled filter from the reference's state
+        x, S = internal(ref)
+        fast._compiled.x[:], fast._compiled.S[:] = x, S
+        if fast.kind == "ekf":
+            S = np.linalg.cholesky(S)
 
 
 @SETTINGS
