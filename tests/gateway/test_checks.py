@@ -108,7 +108,7 @@ def test_timeout_and_restart_after_silence():
 def test_plausibility_range_per_signal():
     chk, counts = checker()
     feed(chk, [1])
-    assert chk.check(frame(2, 0.004, accel=101.0), 0.004) == FrameStatus.OK
+    assert chk.check(frame(2, 0.004, accel=201.0), 0.004) == FrameStatus.OK
     assert chk.signal_ok == (False, True)  # Accel beyond the DBC range, DamperDefl fine
     assert chk.check(frame(3, 0.008, defl=-0.16), 0.008) == FrameStatus.OK
     assert chk.signal_ok == (True, False)
