@@ -135,7 +135,7 @@ def test_counter_wraps_0_to_14_like_profile_1():
 def test_encode_saturates_and_refuses_bad_input():
     msg = CODEC.encode("WHEEL_FL", {"Accel": 1e6, "DamperDefl": -1e6}, 0, 0.0)
     out = CODEC.decode(msg)
-    assert out["Accel"] == pytest.approx(8191 * 0.025)
+    assert out["Accel"] == pytest.approx(16383 * 0.0125)
     assert out["DamperDefl"] == pytest.approx(-8192 * 2e-5)
     with pytest.raises(EncodeError, match='"WHEEL_FL.Accel" is not finite'):
         CODEC.encode("WHEEL_FL", {"Accel": math.nan, "DamperDefl": 0.0}, 0, 0.0)
