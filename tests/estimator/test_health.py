@@ -106,7 +106,7 @@ def test_a_curb_strike_is_no_reason_to_reset(kind, compiled_kernels):
     rng = np.random.default_rng(4)
     bank = bank_for(kind, "numba")
     x = np.zeros(5)
-    worst = 0.0
+    worst, run, longest = 0.0, 0, 0
     for k in range(600):
         xo = 10.0 if 250 <= k < 252.5 else 0.0
         x = qc.rk4_step(x, 10.0, xo, P, 0.004, substeps=8)
@@ -114,8 +114,11 @@ def test_a_curb_strike_is_no_reason_to_reset(kind, compiled_kernels):
         out = bank.step(np.tile(y, (4, 1)), np.ones((4, 3), bool), 10.0, np.full(4, xo))
         assert not out.reset.any(), k
         worst = max(worst, out.nis[0])
-    if kind != "srukf_xo":
-        assert worst > 1000  # it was a hard hit
+        run = run + 1 if out.nis[0] > bank.health.gates[3] else 0
+        longest = max(longest, run)
+    if kind != "srukf_xo":  # without the obstacle input it was a hard hit, gated for a while
+        assert worst > 5 * bank.health.gates[3] and longest >= 5
+        assert longest < bank.config.nis_reset_steps
         assert bank.health.fail_count.max() == 0  # and it is over
 
 
