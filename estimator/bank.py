@@ -28,7 +28,7 @@ from estimator.model import NativeModel, PredictionModel
 from estimator.params import EstimatorConfig, VehicleParams
 from estimator.sigma_points import Array
 from estimator.srukf import SRUKF
-from vdyn.errors import EstimatorError
+from vdyn.errors import EstimatorError, FmuError
 
 N_CORNER = 4
 BACKENDS = ("numba", "numpy")
@@ -70,6 +70,8 @@ class EstimatorBank:
     Notes
     -----
     The road model uses |speed| (reversing relaxes the road state like driving forwards).
+    An :class:`~vdyn.errors.FmuError` from a prediction model during ``step`` resets that
+    corner (cause "numeric"); during ``warm_up`` it propagates.
     """
 
     def __init__(self, config: EstimatorConfig, corners: Sequence[VehicleParams],
@@ -96,6 +98,7 @@ class EstimatorBank:
         self.kind = config.kind
         self.backend = backend
         self.health = hl.Health(config, N_CORNER)
+        self._strict = False  # warm_up: let model errors out
         if backend == "numpy":
             self._filters = self._make_filters(models)
         else:
@@ -112,7 +115,11 @@ class EstimatorBank:
     def warm_up(self) -> None:
         """Compile (numba) and run one dry step; leaves the bank in its reset state."""
         y = np.zeros((N_CORNER, 3))
-        self.step(y, np.ones((N_CORNER, 3), dtype=bool), 10.0, np.zeros(N_CORNER))
+        self._strict = True
+        try:
+            self.step(y, np.ones((N_CORNER, 3), dtype=bool), 10.0, np.zeros(N_CORNER))
+        finally:
+            self._strict = False
         self.reset()
 
     def reset(self, corner: int | None = None) -> None:
@@ -154,8 +161,13 @@ class EstimatorBank:
             if not hl.finite_inputs(y[c], valid[c], v, float(xd_o[c])):
                 cause = hl.CAUSE_INPUT
             else:
-                n = f.step(y[c], valid[c], v, float(xd_o[c]))
-                ok = f.ok and hl.factor_healthy(f.x, f.S_x, n)
+                try:
+                    n = f.step(y[c], valid[c], v, float(xd_o[c]))
+                    ok = f.ok and hl.factor_healthy(f.x, f.S_x, n)
+                except FmuError:  # an FMU refusing a (diverged) state is a numerical fault
+                    if self._strict:
+                        raise
+                    n, ok = 0.0, False
                 cause = self.health.judge(c, ok, n, f.dof)
                 nis[c] = n
             self.health.record(c, cause)

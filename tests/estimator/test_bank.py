@@ -11,7 +11,7 @@ from estimator.bank import EstimatorBank
 from estimator.model import NativeModel
 from estimator.params import EstimatorConfig, VehicleParams
 from estimator.srukf import SRUKF
-from vdyn.errors import EstimatorError
+from vdyn.errors import EstimatorError, FmuError
 
 KINDS = ("srukf", "srukf_xo", "ekf")
 BACKENDS = ("numpy", "numba")
@@ -176,3 +176,26 @@ def test_no_nan_ever_leaves(y, valid, speed, xo, kind, compiled_kernels):
         for a in (out.x, out.std, out.body_vel, out.wheel_vel, out.tire_force, out.nis):
             assert np.all(np.isfinite(a))
         assert np.all(out.tire_force >= 0)
+
+
+class FlakyModel(NativeModel):
+    """A prediction model that refuses to evaluate when told to (like an FMU returning
+    fmi2Error on a diverged state)."""
+
+    fail = False
+
+    def derivatives(self, x, v, xd_o):
+        if self.fail:
+            raise FmuError("qc.fmu: GetDerivatives failed in instance FL (Error)")
+        return super().derivatives(x, v, xd_o)
+
+
+def test_a_model_error_resets_the_corner_but_not_in_warm_up():
+    models = [FlakyModel(VehicleParams()) for _ in range(4)]
+    bank = EstimatorBank(EstimatorConfig(), [VehicleParams()] * 4, "numpy", models=models)
+    models[0].fail = True
+    with pytest.raises(FmuError):
+        bank.warm_up()
+    out = bank.step(np.zeros((4, 3)), np.ones((4, 3), bool), 10.0, np.zeros(4))
+    np.testing.assert_array_equal(out.reset, [True, False, False, False])
+    assert np.all(np.isfinite(out.x))
