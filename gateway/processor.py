@@ -15,17 +15,19 @@ shells (BRIEF interface 3). Cycle formation is in :mod:`gateway.cycle`, checks i
 
 Per closed cycle (:func:`estimate`):
 
-1. body acceleration at each corner from the IMU (DESIGN.md section 3 axes)::
+1. body acceleration at each corner from the IMU: the z component of the paper's eq. 4,
+   Delta zdd_b = alpha_v x r_bw + omega_v x (omega_v x r_bw), in DESIGN.md section 3 axes::
 
        zdd_i = zdd_imu + (y_i - y_imu) phidd - (x_i - x_imu) thetadd
 
-   with phidd, thetadd the roll/pitch accelerations from the differentiated rates, low-passed
-   (time constant ``checks.rate_filter_tau``): neglecting roll and pitch is what costs accuracy
-   on real roads (paper section 6);
+   (the centripetal term has no z component for roll/pitch rates and a level lever arm), with
+   phidd, thetadd the roll/pitch accelerations from the differentiated rates, low-passed (time
+   constant ``checks.rate_filter_tau``). The paper neglects this term and finds that this is
+   what costs accuracy under roll/pitch excitation (section 6.1, Table 3);
 2. vehicle speed: the newest valid VEHICLE_SPEED, held for ``checks.speed_hold``; after that
    ``checks.fallback_speed`` (status bit SpeedFallback, corners DEGRADED);
 3. obstacle velocity xd_o from OBSTACLE when ``estimator.kind = "srukf_xo"`` (else 0);
-4. one step of the estimator bank (paper eq. 13-14 per corner);
+4. one step of the estimator bank (paper section 4, per corner);
 5. per-corner status: INVALID while the filter was reset and has not re-converged
    (``out.converged``), or the corner's wheel frames timed out, or an output is not finite;
    else DEGRADED while any input of the corner (its wheel signals, the IMU, the speed, the
@@ -217,7 +219,7 @@ def _measurements(state: ProcessorState, cyc: Cycle):
             state.rate_prev = None
         if ok_az:
             phidd, thetadd = state.rate_acc
-            acc_b = [az + ly * phidd - lx * thetadd  # zdd_i, DESIGN.md section 3
+            acc_b = [az + ly * phidd - lx * thetadd  # zdd_i, eq. 4 (z), DESIGN.md sec. 3
                      for lx, ly in zip(state.lever_x, state.lever_y, strict=True)]
         imu_ok = ok_az and ok_p and ok_q
         if not imu_ok:
