@@ -11,7 +11,8 @@ stored.
 Writing: :func:`open_writer` picks the format from the suffix. ``.log`` and ``.asc`` have own
 writers: the ``.log`` one is byte-identical to python-can's and faster; the ``.asc`` one writes
 times as they are (python-can's ASCWriter shifts them to its first frame and stamps the
-wall-clock date, so a replay would neither be bit-identical nor on the input's clock).
+wall-clock date, so a replay would neither be bit-identical nor on the input's clock); ``.blf``
+is python-can's with its start fixed for times that are not Unix times (:class:`BlfWriter`).
 Everything else uses :class:`can.Logger`. Reading the input and the output back with
 ``can.LogReader`` gives the same clock.
 """
@@ -328,6 +329,17 @@ class AscWriter:
         self.file.close()
 
 
+class BlfWriter(can.BLFWriter):
+    """python-can's BLFWriter, on the frames' own clock also for times that are not Unix times
+    (logs starting near 0): python-can stores such a start as "no date" (read back as 0) but
+    takes the offsets from the first frame, so ``can.LogReader`` would shift every time by it."""
+
+    def _add_object(self, obj_type: int, data: bytes, timestamp: float | None = None) -> None:
+        if self.start_timestamp is None and timestamp is not None and timestamp < 631152000:
+            self.start_timestamp = 0.0  # what the reader assumes for a start without a date
+        super()._add_object(obj_type, data, timestamp)
+
+
 def open_writer(path: str | Path) -> Writer:
     """A writer for the format of ``path``'s suffix; LogFormatError for an unknown one."""
     path = Path(path)
@@ -342,6 +354,8 @@ def open_writer(path: str | Path) -> Writer:
             return CandumpWriter(path)
         if suffix == ".asc":
             return AscWriter(path)
+        if suffix == ".blf":
+            return BlfWriter(str(path))
         return can.Logger(str(path))
     except OSError as err:
         raise LogFormatError(f"{path}: cannot write: {err.strerror}") from err
@@ -350,5 +364,5 @@ def open_writer(path: str | Path) -> Writer:
 
 
 __all__ = ["read_log", "open_writer", "CandumpWriter", "AscWriter", "FastAscReader",
-           "FastBlfReader", "READ_SUFFIXES",
+           "FastBlfReader", "BlfWriter", "READ_SUFFIXES",
            "WRITE_SUFFIXES"]

@@ -57,3 +57,19 @@ def test_candump_writer_is_byte_identical_to_python_can(tmp_path):
         for m in frames:
             ref.on_message_received(m)
     assert ours.read_text() == theirs.read_text()
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".blf", ".log", ".csv"])
+@pytest.mark.parametrize("t0", [0.0041234, 1702450000.0041234])
+def test_writers_keep_the_clock(tmp_path, suffix, t0):
+    """What is written is what can.LogReader reads back, also for logs that start near 0."""
+    from gateway.logio import open_writer
+
+    path = tmp_path / f"c{suffix}"
+    w = open_writer(path)
+    times = [t0 + 0.004 * k for k in range(5)]
+    for t in times:
+        w.on_message_received(can.Message(timestamp=t, arbitration_id=0x200, data=b"12"))
+    w.stop()
+    back = [m.timestamp for m in can.LogReader(str(path))]
+    assert back == pytest.approx(times, abs=2e-6, rel=0)
