@@ -233,30 +233,18 @@ def _srukf_predict(x, S, v, xdo, m, C, I, work):
 
 
 @njit(cache=True)
-def _srukf_corner(x, S, y, valid, v, xdo, m, C, I, work):
-    """One SR-UKF step of a corner in place; returns (nis, dof, ok)."""
-    if not _srukf_predict(x, S, v, xdo, m, C, I, work):
-        return 0.0, 0, False
-    mv = 0
-    for k in range(3):
-        if valid[k]:
-            mv += 1
-    if mv == 0:
-        return 0.0, 0, True
+def _srukf_innovation(x, S, y, valid, mv, v, xdo, m, C, I, work):
+    """Steps 6-9 into the work buffer (X, Y, y^, nu, S_y); False when S_y loses definiteness."""
     gamma, W0m, W0c, Wi = C[C_GAMMA], C[C_W0M], C[C_W0C], C[C_WI]
     X = work[0:55].reshape((NS, NX))
     A = work[55:130].reshape((3 * NX, NX))
-    d = work[155:160]
-    Y = work[160:193].reshape((NS, 3))
     rk = work[130:155].reshape((5, NX))
-    yh, nu = work[196:199], work[199:202]
+    Y = work[160:193].reshape((NS, 3))
+    yh, nu, b = work[196:199], work[199:202], work[241:244]
     Sy = work[202:211].reshape((3, 3))
-    Pxy = work[211:226].reshape((NX, 3))
-    K = work[226:241].reshape((NX, 3))
-    b = work[241:244]
     if I[I_REDRAW]:
         _sigma(x, S, gamma, X)  # 6.
-    for i in range(NS):  # 7.
+    for i in range(NS):  # 7. Y = h(X), the valid columns packed to the left
         _meas(X, i, v, xdo, m, rk, Y)
         c = 0
         for k in range(3):
@@ -282,18 +270,26 @@ def _srukf_corner(x, S, y, valid, v, xdo, m, C, I, work):
     _tria(A, 2 * NX + mv, mv, Sy)
     for c in range(mv):
         b[c] = Y[0, c] - yh[c]
-    if not _weighted_update(Sy, b, W0c, mv):
-        return 0.0, mv, False
-    for j in range(NX):  # 10.
-        for c in range(mv):
+    return _weighted_update(Sy, b, W0c, mv)
+
+
+@njit(cache=True)
+def _srukf_correct(x, S, mv, C, work):
+    """Steps 10-14 from the work buffer; returns (nis, ok)."""
+    W0c, Wi = C[C_W0C], C[C_WI]
+    X = work[0:55].reshape((NS, NX))
+    d = work[155:160]
+    Y = work[160:193].reshape((NS, 3))
+    yh, nu, b = work[196:199], work[199:202], work[241:244]
+    Sy = work[202:211].reshape((3, 3))
+    K = work[226:241].reshape((NX, 3))
+    for j in range(NX):
+        for c in range(mv):  # 10. P_xy (row j)
             t = W0c * (X[0, j] - x[j]) * (Y[0, c] - yh[c])
             for i in range(1, NS):
                 t += Wi * (X[i, j] - x[j]) * (Y[i, c] - yh[c])
-            Pxy[j, c] = t
-    for j in range(NX):  # 11. K = (P_xy / S_y^T) / S_y
-        for c in range(mv):
-            b[c] = Pxy[j, c]
-        _fwd(Sy, b, mv)
+            b[c] = t
+        _fwd(Sy, b, mv)  # 11. K = (P_xy / S_y^T) / S_y
         _bwd_t(Sy, b, mv)
         for c in range(mv):
             K[j, c] = b[c]
@@ -309,14 +305,31 @@ def _srukf_corner(x, S, y, valid, v, xdo, m, C, I, work):
                 t += K[j, k] * Sy[k, c]
             d[j] = t
         if not _cholupdate(S, d, -1.0, NX):
-            return 0.0, mv, False
+            return 0.0, False
     for c in range(mv):  # 14.
         b[c] = nu[c]
     _fwd(Sy, b, mv)
     nis = 0.0
     for c in range(mv):
         nis += b[c] * b[c]
-    return nis, mv, True
+    return nis, True
+
+
+@njit(cache=True)
+def _srukf_corner(x, S, y, valid, v, xdo, m, C, I, work):
+    """One SR-UKF step of a corner in place; returns (nis, dof, ok)."""
+    if not _srukf_predict(x, S, v, xdo, m, C, I, work):
+        return 0.0, 0, False
+    mv = 0
+    for k in range(3):
+        if valid[k]:
+            mv += 1
+    if mv == 0:
+        return 0.0, 0, True
+    if not _srukf_innovation(x, S, y, valid, mv, v, xdo, m, C, I, work):
+        return 0.0, mv, False
+    nis, ok = _srukf_correct(x, S, mv, C, work)
+    return nis, mv, ok
 
 
 # --- health (health.py) ------------------------------------------------------------------------
@@ -466,14 +479,11 @@ def _chol(A, n, L):
 
 
 @njit(cache=True)
-def _ekf_corner(x, P, aux, y, valid, v, xdo, m, C, I, work):
-    """One EKF step of a corner in place (aux = [z_last, age, rate]); returns (nis, dof, ok)."""
+def _ekf_predict(x, P, aux, y, valid, v, xdo, m, C, I, work):
+    """Steps 1-3 in place (aux = [z_last, age, rate]); returns the damper input u."""
     dt = C[C_DT]
     w = work[0:300].reshape((12, NX, NX))
-    Phi, T, Hm, KH = w[8], w[9], w[10, 0:3], w[11]
-    f, nu, b = work[300:305], work[305:308], work[308:311]
-    Sm, L = work[311:320].reshape((3, 3)), work[320:329].reshape((3, 3))
-    HP, K = work[329:344].reshape((3, NX)), work[344:359].reshape((NX, 3))
+    Phi, T = w[8], w[9]
     if valid[2]:  # 1. fictitious damper input from the z_d rate
         if aux[1] > 0:
             aux[2] = (y[2] - aux[0]) / (aux[1] * dt)
@@ -495,31 +505,44 @@ def _ekf_corner(x, P, aux, y, valid, v, xdo, m, C, I, work):
             for k in range(NX):
                 t += T[i, k] * Phi[j, k]
             P[i, j] = t + (C[C_SQQ + i] ** 2 if i == j else 0.0)
+    return u
+
+
+@njit(cache=True)
+def _ekf_linearise(x, u, y, valid, v, xdo, m, C, work):
+    """Step 4: H, nu and diag R of the valid rows into the work buffer; returns their number."""
+    w = work[0:300].reshape((12, NX, NX))
+    T, Hm = w[9], w[10, 0:3]
+    f, nu, b = work[300:305], work[305:308], work[308:311]
     mv = 0
     _f_ekf(x, u, v, xdo, m, f)
     _jac_f(x, u, v, m, T)
     e = x[0] - x[2]
     i_wb = m[P_IA] - m[P_IB] * e
-    for k in range(3):  # 4. H, nu of the valid rows
+    for k in range(3):
         if valid[k]:
-            if k < 2:
+            if k < 2:  # the accelerations are rows 2 and 4 of f
                 Hm[mv, :] = T[2 * k + 1, :]
                 nu[mv] = y[k] - f[2 * k + 1]
-            else:
+            else:  # z_d = i_wb (x_b - x_w)
                 Hm[mv, :] = 0.0
                 Hm[mv, 0] = i_wb - m[P_IB] * e
                 Hm[mv, 2] = -i_wb + m[P_IB] * e
                 nu[mv] = y[k] - i_wb * e
             b[mv] = C[C_SQR + k] ** 2
             mv += 1
-    if mv == 0:
-        return 0.0, 0, True
-    for a in range(mv):
-        for j in range(NX):
-            t = 0.0
-            for k in range(NX):
-                t += Hm[a, k] * P[k, j]
-            HP[a, j] = t
+    return mv
+
+
+@njit(cache=True)
+def _ekf_correct(x, P, mv, work):
+    """Steps 5-8 from the work buffer; returns (nis, ok)."""
+    w = work[0:300].reshape((12, NX, NX))
+    T, Hm, KH = w[9], w[10, 0:3], w[11]
+    f, nu, b = work[300:305], work[305:308], work[308:311]
+    Sm, L = work[311:320].reshape((3, 3)), work[320:329].reshape((3, 3))
+    HP, K = work[329:344].reshape((3, NX)), work[344:359].reshape((NX, 3))
+    _matmul(Hm, P, HP, mv, NX, NX)  # S = H P H' + R
     for a in range(mv):
         for c in range(mv):
             t = 0.0
@@ -527,7 +550,7 @@ def _ekf_corner(x, P, aux, y, valid, v, xdo, m, C, I, work):
                 t += HP[a, k] * Hm[c, k]
             Sm[a, c] = t + (b[a] if a == c else 0.0)
     if not _chol(Sm, mv, L):
-        return 0.0, mv, False
+        return 0.0, False
     for j in range(NX):  # 5. K = P H' S^-1
         for a in range(mv):
             f[a] = HP[a, j]
@@ -540,18 +563,13 @@ def _ekf_corner(x, P, aux, y, valid, v, xdo, m, C, I, work):
         for a in range(mv):
             t += K[j, a] * nu[a]
         x[j] += t
-    for i in range(NX):  # 7. Joseph form
+    for i in range(NX):  # 7. Joseph form P = (I - KH) P (I - KH)' + K R K'
         for j in range(NX):
             t = 1.0 if i == j else 0.0
             for a in range(mv):
                 t -= K[i, a] * Hm[a, j]
             KH[i, j] = t
-    for i in range(NX):
-        for j in range(NX):
-            t = 0.0
-            for k in range(NX):
-                t += KH[i, k] * P[k, j]
-            T[i, j] = t
+    _matmul(KH, P, T, NX, NX, NX)
     for i in range(NX):
         for j in range(NX):
             t = 0.0
@@ -560,13 +578,35 @@ def _ekf_corner(x, P, aux, y, valid, v, xdo, m, C, I, work):
             for a in range(mv):
                 t += K[i, a] * b[a] * K[j, a]
             P[i, j] = t
-    for a in range(mv):  # 8.
+    for a in range(mv):  # 8. NIS = |L^-1 nu|^2
         f[a] = nu[a]
     _fwd(L, f, mv)
     nis = 0.0
     for a in range(mv):
         nis += f[a] * f[a]
-    return nis, mv, True
+    return nis, True
+
+
+@njit(cache=True)
+def _matmul(A, B, out, n, k, p):
+    """out[:n, :p] = A[:n, :k] B[:k, :p]."""
+    for i in range(n):
+        for j in range(p):
+            t = 0.0
+            for q in range(k):
+                t += A[i, q] * B[q, j]
+            out[i, j] = t
+
+
+@njit(cache=True)
+def _ekf_corner(x, P, aux, y, valid, v, xdo, m, C, I, work):
+    """One EKF step of a corner in place; returns (nis, dof, ok)."""
+    u = _ekf_predict(x, P, aux, y, valid, v, xdo, m, C, I, work)
+    mv = _ekf_linearise(x, u, y, valid, v, xdo, m, C, work)
+    if mv == 0:
+        return 0.0, 0, True
+    nis, ok = _ekf_correct(x, P, mv, work)
+    return nis, mv, ok
 
 
 # --- the four corners ----------------------------------------------------------------------------
