@@ -130,13 +130,17 @@ class Gateway:
         return self.summary()
 
     def loop(self) -> None:
-        # while frames come, wake twice within checks.close_after so a cycle missing a frame
-        # closes on time; after checks.max_gap of silence no cycle is due: wake at 20 Hz
-        busy = min(self.config.estimator.sample_time, self.config.checks.close_after / 2)
+        # A cycle just closed: nothing is due before the next IMU, one period on. Mid-cycle:
+        # wake twice within checks.close_after, so a cycle missing a frame closes on time.
+        # After checks.max_gap of silence no cycle is due at all: wake at 20 Hz.
+        period = self.config.estimator.sample_time
+        busy = min(period, self.config.checks.close_after / 2)
         t_in = t_frame = latency = 0.0
+        timeout = busy
         while not self.stop_event.is_set():
             try:
-                timeout = busy if t_in - t_frame < self.config.checks.max_gap else 0.05
+                if t_in - t_frame >= self.config.checks.max_gap:
+                    timeout = 0.05
                 msg = self.bus.recv(timeout)
                 now = time.monotonic()
                 if msg is not None:    # offset: the most conservative bus - monotonic
@@ -159,6 +163,7 @@ class Gateway:
                 if not self.bus_lost(err):
                     return
                 continue
+            timeout = period if results and msg is not None else busy
             if results:
                 if not results[-1].synthetic:  # healthy = cycles paced by real input frames
                     self.last_cycle = now
@@ -169,12 +174,10 @@ class Gateway:
     def summary(self) -> dict[str, Any]:
         return {"cycles": self.record.count, "latency_us": self.record.summary(),
                 "closed_by_time": self.closed_by_time, "lost_cycles": self.lost_cycles,
-                "reconnects": len(self.outages),
-                "outage_s": [round(x, 3) for x in self.outages],
-                "gc_collections": self.gc.collections,
-                "gc_max_pause_us": round(self.gc.max_pause_us, 1),
+                "reconnects": len(self.outages), "outage_s": [round(x, 3) for x in self.outages],
+                "gc_collections": self.gc.collections, "gc_max_pause_us": self.gc.max_pause_us,
                 "uptime_s": round(time.monotonic() - self.started, 2),
-                "counters": dict(getattr(self.proc, "stats", {}))}
+                "counters": dict(self.proc.stats)}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -196,8 +199,7 @@ def run(args: argparse.Namespace) -> int:
     # Bus, Zenoh and notify socket are closed: skip the interpreter teardown (numba/llvmlite
     # take ~0.7 s to unload, too much of the 1 s stop budget on a busy machine).
     logging.shutdown()
-    sys.stdout.flush()
-    sys.stderr.flush()
+    sys.stdout.flush(), sys.stderr.flush()
     os._exit(0)
 
 
