@@ -111,7 +111,8 @@ def percentiles(values: Sequence[float]) -> dict[str, float]:
 
 
 class Receiver(threading.Thread):
-    """Collects every frame from the bus until stopped (VDYN frames; others are kept too)."""
+    """Collects the frames vdyn sends (identifiers 0x200 and up) until stopped, with their
+    monotonic arrival times."""
 
     def __init__(self, bus: can.BusABC) -> None:
         super().__init__(name="rig-receiver", daemon=True)
@@ -133,18 +134,20 @@ def play(bus: can.BusABC, cycles: Sequence[Sequence[can.Message]], dt: float,
     the lateness (s) of every cycle's first send and the monotonic time its last frame went."""
     late = np.zeros(len(cycles))
     sent = np.zeros(len(cycles))
+    copies = [[(float(f.timestamp), can.Message(arbitration_id=f.arbitration_id, dlc=f.dlc,
+                                                is_extended_id=False, data=f.data))
+               for f in frames] for frames in cycles]      # built before the clock starts
     t0 = time.monotonic() + lead
     base = time.time() + lead
-    for k, frames in enumerate(cycles):
+    for k, frames in enumerate(copies):
         deadline = t0 + k * dt
         delay = deadline - time.monotonic()
         if delay > 0:
             time.sleep(delay)
         late[k] = time.monotonic() - deadline
-        for f in frames:
-            bus.send(can.Message(timestamp=base + float(f.timestamp),
-                                 arbitration_id=f.arbitration_id, is_extended_id=False,
-                                 dlc=f.dlc, data=f.data))
+        for offset, msg in frames:
+            msg.timestamp = base + offset
+            bus.send(msg)
         sent[k] = time.monotonic()
     return base, late, sent
 
