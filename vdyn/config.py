@@ -124,7 +124,7 @@ class ChecksConfig:
     timeout_factor: float = 3.0
     max_delta_counter: int = 2
     max_bad_frames: int = 5
-    stuck_frames: int = 125
+    stuck_frames: int = 50
     recover_cycles: int = 10
     speed_hold: float = 0.5
     fallback_speed: float = 15.0
