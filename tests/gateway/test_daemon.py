@@ -12,7 +12,7 @@ import time
 
 import can
 import pytest
-from live_conftest import VDYN, child_env, wait_for
+from live_conftest import VDYN, child_env, free_port, wait_for
 
 from gateway.daemon import Gateway
 from gateway.notify import Notifier
@@ -46,8 +46,11 @@ def _offline(config, frames):
 class Running:
     """A Gateway in a thread on a virtual channel, and a sender/receiver bus on it."""
 
-    def __init__(self, channel: str, notifier: Notifier | None = None) -> None:
-        self.config = _config(channel)
+    def __init__(self, channel: str, notifier: Notifier | None = None,
+                 zenoh: dict | None = None) -> None:
+        self.config = _config(channel) if zenoh is None else config_from_dict(
+            {"can": {"interface": "virtual", "channel": channel, "preserve_timestamps": True},
+             "zenoh": zenoh})
         self.gateway = Gateway(self.config, notifier=notifier)
         self.summary: dict = {}
         self.thread = threading.Thread(target=lambda: self.summary.update(self.gateway.run()))
@@ -89,6 +92,29 @@ def test_live_output_equals_offline_processing(sim):
     assert run.summary["cycles"] == len(sim.t)
     assert run.summary["latency_us"]["p50"] > 0
     assert run.summary["counters"]["frames_in"] == len(frames)
+
+
+def test_zenoh_that_cannot_open_does_not_stop_the_can_path(sim):
+    import zenoh
+
+    from gateway.publisher import zenoh_config
+    from vdyn.config import ZenohConfig
+    port = free_port()
+    listen = [f"tcp/127.0.0.1:{port}"]
+    squatter = zenoh.open(zenoh_config(ZenohConfig(listen=tuple(listen))))   # port taken
+    frames = [can.Message(timestamp=50.0 + float(m.timestamp), arbitration_id=m.arbitration_id,
+                          is_extended_id=False, dlc=m.dlc, data=m.data)
+              for m in sim.frames[:600]]
+    try:
+        with Running("daemon-zenoh-down", zenoh={"listen": listen}) as run:
+            for msg in frames:
+                run.peer.send(msg)
+            got = run.drain(5 * 100, timeout=30.0)
+            assert run.gateway.pub._session is None          # noqa: SLF001 - it did fail
+    finally:
+        squatter.close()
+    assert len(got) >= 5 * 100
+    assert {m.arbitration_id for m in got} == {0x200, 0x201, 0x202, 0x203, 0x20F}
 
 
 def test_sd_notify_ready_watchdog_stopping(sim, tmp_path):
