@@ -136,6 +136,8 @@ def _answered_after(bus: can.BusABC, cycles, timeout: float) -> float | None:
 def test_gateway_survives_broker_restart(lab):
     cycles = _probe_cycles(200)
     gateway_pid = lab.gateway.pid
+    out = lab.workdir / "zenoh-restart.json"
+    listener = _listener(lab, out)
     bus = can.Bus(interface="remote", channel=lab.url, preserve_timestamps=True)
     try:
         assert _answered_after(bus, cycles, 5.0) is not None
@@ -156,6 +158,11 @@ def test_gateway_survives_broker_restart(lab):
     assert lab.gateway.poll() is None and lab.gateway.pid == gateway_pid
     notes = "\n".join(lab.notes)                     # sd_notify STATUS of the outage
     assert "STATUS=bus lost, reconnecting" in notes and "STATUS=bus back after" in notes
+    time.sleep(1.0)
+    health = _stop_listener(lab, listener, out)["health"]
+    lost = [t for status, bus_state, t in health if (status, bus_state) == ("INVALID", "lost")]
+    assert lost, health                              # Zenoh status: INVALID while lost
+    assert [s for s, b, t in health if t > lost[-1] and b == "up"]   # and the bus back up
 
 
 def test_sigterm_ends_liveliness_and_prints_summary(lab):

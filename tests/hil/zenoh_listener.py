@@ -2,10 +2,11 @@
 
     python zenoh_listener.py ENDPOINT PREFIX OUT.json
 
-Subscribes (callbacks) to ``PREFIX/wheel/*/state`` and the ``PREFIX/alive`` liveliness token,
+Subscribes (callbacks) to ``PREFIX/wheel/*/state``, ``PREFIX/status`` and the ``PREFIX/alive``
+liveliness token,
 prints ``ready`` once declared, and on SIGTERM undeclares, closes and writes OUT.json:
 per corner the message count, arrival span, rates in whole seconds, samples lacking a field of
-DESIGN.md §6; and the liveliness events (kind, monotonic time).
+DESIGN.md §6; the status messages (status, bus, time); the liveliness events (kind, time).
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ def main() -> None:
     arrivals: dict[str, list[float]] = {}
     bad: dict[str, int] = {}
     alive: list[tuple[str, float]] = []
+    health: list[tuple[str, str, float]] = []
 
     def on_state(sample: zenoh.Sample) -> None:
         now = time.monotonic()
@@ -40,6 +42,11 @@ def main() -> None:
             if not all(isinstance(doc.get(f), int | float) for f in FIELDS):
                 bad[corner] = bad.get(corner, 0) + 1
 
+    def on_status(sample: zenoh.Sample) -> None:
+        doc = json.loads(sample.payload.to_bytes())
+        with lock:
+            health.append((doc.get("status"), doc.get("bus"), time.monotonic()))
+
     def on_alive(sample: zenoh.Sample) -> None:
         with lock:
             alive.append((str(sample.kind).rsplit(".", 1)[-1], time.monotonic()))
@@ -48,13 +55,14 @@ def main() -> None:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     session = zenoh.open(zenoh_config(ZenohConfig(listen=(), connect=(endpoint,))))
     subs = [session.declare_subscriber(f"{prefix}/wheel/*/state", on_state),
+            session.declare_subscriber(f"{prefix}/status", on_status),
             session.liveliness().declare_subscriber(f"{prefix}/alive", on_alive, history=True)]
     print("ready", flush=True)
     stop.wait()
     for sub in subs:
         sub.undeclare()
     session.close()
-    result: dict = {"alive": alive, "corners": {}}
+    result: dict = {"alive": alive, "health": health, "corners": {}}
     for corner, ts in arrivals.items():
         buckets = [sum(1 for t in ts if ts[0] + k <= t < ts[0] + k + 1)
                    for k in range(1, int(ts[-1] - ts[0]))]
