@@ -11,7 +11,9 @@ them against those NumPy references to 1e-12.
 Every ``@njit`` function lives in this one file: numba's ``cache=True`` keys a cached function
 on its own source file, so a kernel inlining helpers from another file could be served stale
 (the few constants read from :mod:`estimator.health` are frozen the same way). Helpers index
-2-D arrays by row instead of slicing: a view costs more than a model evaluation.
+2-D arrays by row instead of slicing: a view costs more than a model evaluation. They compile
+with ``error_model="numpy"``: a division by zero gives inf/NaN, which the health rules turn into
+a reset, never an exception in the 4 ms loop.
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ NS = 2 * NX + 1
 
 # --- the model (quarter_car.py) ----------------------------------------------------------------
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _damper_map(vd, m):
     """np.interp over the characteristic points, end segments extended (no array views: a view
     costs more than the whole interpolation)."""
@@ -60,7 +62,7 @@ def _damper_map(vd, m):
             + m[f0 + k])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _derivs(X, i, v, xdo, m, O, o):
     """O[o] = dx/dt at X[i], eq. 6/12 (quarter_car.derivatives)."""
     dx = X[i, 2] - X[i, 0]
@@ -79,7 +81,7 @@ def _derivs(X, i, v, xdo, m, O, o):
     O[o, 4] = xd_g
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _rk4(X, i, v, xdo, m, dt, sub, W):
     """In place: X[i] <- RK4 step (model.rk4); W (5, 5) scratch: rows k1..k4, stage point."""
     h = dt / sub
@@ -98,7 +100,7 @@ def _rk4(X, i, v, xdo, m, dt, sub, W):
             X[i, j] = X[i, j] + (h / 6.0) * (W[0, j] + 2.0 * W[1, j] + 2.0 * W[2, j] + W[3, j])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _meas(X, i, v, xdo, m, W, Y):
     """Y[i] = [xdd_b, xdd_w, z_d] at X[i] (eq. 11); W (>=1, 5) scratch."""
     _derivs(X, i, v, xdo, m, W, 0)
@@ -107,7 +109,7 @@ def _meas(X, i, v, xdo, m, W, Y):
     Y[i, 2] = (m[P_IA] + m[P_IB] * (X[i, 2] - X[i, 0])) * (X[i, 0] - X[i, 2])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _tire_force(x, v, xdo, m):
     xd_g = -m[P_BETA] * v * x[4] + xdo
     F = ((m[P_MB] + m[P_MW]) * GRAVITY + m[P_KW] * (x[4] - x[2]) + m[P_DW] * (xd_g - x[3]))
@@ -116,7 +118,7 @@ def _tire_force(x, v, xdo, m):
 
 # --- square-root linear algebra (sigma_points.py) ------------------------------------------------
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _tria(A, rows, n, L):
     """L (n, n) lower, L L^T = A^T A, diag >= 0, by Householder QR of A[:rows, :n] (destroyed)."""
     for k in range(n):
@@ -144,7 +146,7 @@ def _tria(A, rows, n, L):
             L[i, j] = A[j, i] if j <= i else 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _cholupdate(L, v, sign, n):
     """In place L L^T + sign v v^T (v destroyed); False when a downdate loses definiteness."""
     for k in range(n):
@@ -161,7 +163,7 @@ def _cholupdate(L, v, sign, n):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _weighted_update(L, d, w, n):
     if w == 0.0:
         return True
@@ -171,7 +173,7 @@ def _weighted_update(L, d, w, n):
     return _cholupdate(L, d, 1.0 if w > 0.0 else -1.0, n)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _sigma(x, S, gamma, X):
     for j in range(NX):
         X[0, j] = x[j]
@@ -181,7 +183,7 @@ def _sigma(x, S, gamma, X):
             X[1 + NX + i, j] = x[j] - gamma * S[j, i]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _fwd(L, b, m):
     """In place b <- L^-1 b (L lower m x m)."""
     for i in range(m):
@@ -191,7 +193,7 @@ def _fwd(L, b, m):
         b[i] = t / L[i, i]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _bwd_t(L, b, m):
     """In place b <- L^-T b."""
     for i in range(m - 1, -1, -1):
@@ -203,7 +205,7 @@ def _bwd_t(L, b, m):
 
 # --- SR-UKF (srukf.py, steps 1-14) -------------------------------------------------------------
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _srukf_predict(x, S, v, xdo, m, C, I, work):
     """Steps 1-5 in place; returns False when the 0th-point downdate fails."""
     gamma, W0m, W0c, Wi = C[C_GAMMA], C[C_W0M], C[C_W0C], C[C_WI]
@@ -232,7 +234,7 @@ def _srukf_predict(x, S, v, xdo, m, C, I, work):
     return _weighted_update(S, d, W0c, NX)  # 5.
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _srukf_innovation(x, S, y, valid, mv, v, xdo, m, C, I, work):
     """Steps 6-9 into the work buffer (X, Y, y^, nu, S_y); False when S_y loses definiteness."""
     gamma, W0m, W0c, Wi = C[C_GAMMA], C[C_W0M], C[C_W0C], C[C_WI]
@@ -273,7 +275,7 @@ def _srukf_innovation(x, S, y, valid, mv, v, xdo, m, C, I, work):
     return _weighted_update(Sy, b, W0c, mv)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _srukf_correct(x, S, mv, C, work):
     """Steps 10-14 from the work buffer; returns (nis, ok)."""
     W0c, Wi = C[C_W0C], C[C_WI]
@@ -315,7 +317,7 @@ def _srukf_correct(x, S, mv, C, work):
     return nis, True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _srukf_corner(x, S, y, valid, v, xdo, m, C, I, work):
     """One SR-UKF step of a corner in place; returns (nis, dof, ok)."""
     if not _srukf_predict(x, S, v, xdo, m, C, I, work):
@@ -334,7 +336,7 @@ def _srukf_corner(x, S, y, valid, v, xdo, m, C, I, work):
 
 # --- health (health.py) ------------------------------------------------------------------------
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _inputs_finite(y, valid, v, xdo):
     if not (math.isfinite(v) and math.isfinite(xdo)):
         return False
@@ -344,7 +346,7 @@ def _inputs_finite(y, valid, v, xdo):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _bounded(a):
     """Finite and within health.STATE_LIMIT (health.factor_healthy)."""
     for e in a.flat:
@@ -353,7 +355,7 @@ def _bounded(a):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _judge(H, c, healthy, nis, dof, C, I):
     """Health.judge + Health.record on the counters H (n, 4): fail, since, resets, cause."""
     cause = hl.CAUSE_NONE if healthy else hl.CAUSE_NUMERIC
@@ -368,7 +370,7 @@ def _judge(H, c, healthy, nis, dof, C, I):
     return cause
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _record(H, c, cause):
     if cause == hl.CAUSE_NONE:
         H[c, 1] += 1
@@ -381,7 +383,7 @@ def _record(H, c, cause):
 
 # --- EKF (jacobians.py, ekf.py, steps 1-8) -----------------------------------------------------
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _f_ekf(x, u, v, xdo, m, out):
     dx = x[2] - x[0]
     i_wb = m[P_IA] + m[P_IB] * dx
@@ -397,7 +399,7 @@ def _f_ekf(x, u, v, xdo, m, out):
     out[4] = xd_g
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _jac_f(x, u, v, m, A):
     dx = x[2] - x[0]
     i_wb = m[P_IA] + m[P_IB] * dx
@@ -414,7 +416,7 @@ def _jac_f(x, u, v, m, A):
     A[4, 4] = -m[P_BETA] * v
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _stage(A, c, dprev, d):
     """d = A (I + c dprev), 5 x 5."""
     for i in range(NX):
@@ -425,7 +427,7 @@ def _stage(A, c, dprev, d):
             d[i, j] = t
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _rk4_jac(x, u, v, xdo, m, dt, sub, Phi, w):
     """x <- RK4 step of f_ekf, Phi <- its Jacobian; w is (12, 5, 5) scratch."""
     h = dt / sub
@@ -458,7 +460,7 @@ def _rk4_jac(x, u, v, xdo, m, dt, sub, Phi, w):
         Phi[:, :] = A
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _chol(A, n, L):
     """L lower with L L^T = A[:n, :n]; False when A is not positive definite."""
     for j in range(n):
@@ -478,7 +480,7 @@ def _chol(A, n, L):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _ekf_predict(x, P, aux, y, valid, v, xdo, m, C, I, work):
     """Steps 1-3 in place (aux = [z_last, age, rate]); returns the damper input u."""
     dt = C[C_DT]
@@ -508,7 +510,7 @@ def _ekf_predict(x, P, aux, y, valid, v, xdo, m, C, I, work):
     return u
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _ekf_linearise(x, u, y, valid, v, xdo, m, C, work):
     """Step 4: H, nu and diag R of the valid rows into the work buffer; returns their number."""
     w = work[0:300].reshape((12, NX, NX))
@@ -534,7 +536,7 @@ def _ekf_linearise(x, u, y, valid, v, xdo, m, C, work):
     return mv
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _ekf_correct(x, P, mv, work):
     """Steps 5-8 from the work buffer; returns (nis, ok)."""
     w = work[0:300].reshape((12, NX, NX))
@@ -587,7 +589,7 @@ def _ekf_correct(x, P, mv, work):
     return nis, True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _matmul(A, B, out, n, k, p):
     """out[:n, :p] = A[:n, :k] B[:k, :p]."""
     for i in range(n):
@@ -598,7 +600,7 @@ def _matmul(A, B, out, n, k, p):
             out[i, j] = t
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _ekf_corner(x, P, aux, y, valid, v, xdo, m, C, I, work):
     """One EKF step of a corner in place; returns (nis, dof, ok)."""
     u = _ekf_predict(x, P, aux, y, valid, v, xdo, m, C, I, work)
@@ -611,7 +613,7 @@ def _ekf_corner(x, P, aux, y, valid, v, xdo, m, C, I, work):
 
 # --- the four corners ----------------------------------------------------------------------------
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def bank_step(ekf, x, S, aux, H, y, valid, v, xdo, M, C, I, work,
               out_x, out_std, out_tire, out_nis, out_reset, out_conv):
     """One sample of every corner: the filter step, the health rules, the outputs.
@@ -656,7 +658,7 @@ def bank_step(ekf, x, S, aux, H, y, valid, v, xdo, M, C, I, work,
         out_tire[c] = _tire_force(x[c], vc, u, M[c])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _reset_corner(ekf, x, S, aux, C):
     """The safe state: x = 0, S_x = sqrt(P_ini) (or P = P_ini), no damper history."""
     for i in range(NX):
