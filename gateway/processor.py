@@ -104,7 +104,8 @@ class ProcessorState:
     lever_y: list[float]  # y_i - y_imu, m
     out_corner: list  # (frame_id, length, packer) of VDYN_FL..RR
     out_status: tuple  # the same for VDYN_STATUS
-    cycle_count: int = 0
+    cycle_count: int = 0  # cycles finished (VDYN_STATUS.CycleCounter, the output counters)
+    prepared: int = 0  # cycles prepared (the same count in one process)
     last_problem: list[int] = field(default_factory=lambda: [-(10**9)] * 4)
     rate_prev: tuple[float, float, float] | None = None  # (t, roll rate, pitch rate)
     rate_acc: list[float] = field(default_factory=lambda: [0.0, 0.0])  # phidd, thetadd
@@ -256,81 +257,115 @@ def _obstacle(state: ProcessorState, cyc: Cycle) -> tuple[list[float], bool]:
 _NO_OBSTACLE = [0.0] * 4
 
 
+@dataclass(slots=True)
+class Prepared:
+    """A cycle made ready for the bank: everything :func:`finish` needs (y and valid flat 4 x 3,
+    per-corner DEGRADED bits, status-frame bits), computed from the cycles alone."""
+
+    t: float
+    synthetic: bool
+    imu_silent: bool
+    gap_reset: bool
+    timed_out: int
+    y: list[float]
+    valid: list[bool]
+    speed: float
+    xd_o: list[float]
+    degraded: int  # bit c: corner c had a missing/rejected input within recover_cycles
+    fallback: bool
+    rejected: int  # VDYN_STATUS.Rejected
+    missing: int  # VDYN_STATUS.Missing
+
+
 def estimate(state: ProcessorState, cyc: Cycle, latency_us: float) -> CycleResult:
-    cfg = state.config
-    checks = cfg.checks
-    asm = state.assembler
+    """One closed cycle through the bank to its output frames: :func:`prepare` then
+    :func:`finish` (two-process replay runs the halves in two processes, same result)."""
+    return finish(state, prepare(state, cyc), latency_us)
+
+
+def prepare(state: ProcessorState, cyc: Cycle) -> Prepared:
+    """Steps 1-3 and the input part of step 5 (module docstring); needs no filter state."""
+    checks = state.config.checks
+    use_obstacle = state.assembler.use_obstacle
     if cyc.gap_reset:
-        state.bank.reset()
         state.rate_prev = None
-        state.counters["gap_resets"] += 1
     y, valid, wheel_ok, imu_ok, bad_signal = _measurements(state, cyc)
     fallback = not cyc.t - cyc.speed_t <= checks.speed_hold
     v = checks.fallback_speed if fallback else cyc.speed
-    xd_o, obstacle_ok = _obstacle(state, cyc) if asm.use_obstacle else (_NO_OBSTACLE, True)
-    out = state.bank.step(np.array(y).reshape(4, 3), np.array(valid).reshape(4, 3), v,
-                          np.array(xd_o))
-
-    k = state.cycle_count
+    xd_o, obstacle_ok = _obstacle(state, cyc) if use_obstacle else (_NO_OBSTACLE, True)
+    k = state.prepared
+    state.prepared = k + 1
     common_problem = not imu_ok or fallback or not obstacle_ok
+    last_problem = state.last_problem
+    degraded = 0
+    for c in WHEEL:
+        if common_problem or not wheel_ok[c]:
+            last_problem[c] = k
+        if k - last_problem[c] < checks.recover_cycles:
+            degraded |= 1 << c
+    data = cyc.data
+    missing = 0
+    for i in (*WHEEL, IMU):
+        if data[i] is None:
+            missing |= 1 << i
+    if use_obstacle and data[OBSTACLE] is None:
+        missing |= 1 << OBSTACLE
+    if cyc.timed_out >> SPEED & 1:
+        missing |= 1 << SPEED
+    return Prepared(cyc.t, cyc.synthetic, cyc.imu_silent, cyc.gap_reset, cyc.timed_out, y, valid,
+                    v, xd_o, degraded, fallback, (cyc.rejected | bad_signal) & 0x7F, missing)
+
+
+def finish(state: ProcessorState, prep: Prepared, latency_us: float) -> CycleResult:
+    """Step 4, the filter part of step 5, step 6 (module docstring)."""
+    if prep.gap_reset:
+        state.bank.reset()
+        state.counters["gap_resets"] += 1
+    out = state.bank.step(np.array(prep.y).reshape(4, 3), np.array(prep.valid).reshape(4, 3),
+                          prep.speed, np.array(prep.xd_o))
     reset = out.reset.tolist()
     converged = out.converged.tolist()
     bv, wv, tf = out.body_vel.tolist(), out.wheel_vel.tolist(), out.tire_force.tolist()
     status = [0, 0, 0, 0]  # CornerStatus values as plain ints (the hot path)
-    last_problem = state.last_problem
-    recover = checks.recover_cycles
-    timed_out = cyc.timed_out
+    timed_out = prep.timed_out
+    degraded = prep.degraded
     for c in WHEEL:
-        if common_problem or not wheel_ok[c]:
-            last_problem[c] = k
         if (reset[c] or not converged[c] or timed_out >> c & 1
                 or not math.isfinite(bv[c] + wv[c] + tf[c])):
             status[c] = 2  # INVALID
-        elif k - last_problem[c] < recover:
+        elif degraded >> c & 1:
             status[c] = 1  # DEGRADED
-    limp = cyc.synthetic or cyc.imu_silent
+    limp = prep.synthetic or prep.imu_silent
     mode = (Mode.LIMP if limp else Mode.STARTUP if not all(converged)
             else Mode.DEGRADED if any(status) else Mode.NORMAL)
-    frames = _encode(state, cyc, (bv, wv, tf, reset), status, mode, fallback, bad_signal,
-                     latency_us)
-
-    state.cycle_count = k + 1
+    frames = _encode(state, prep, (bv, wv, tf, reset), status, mode, latency_us)
+    state.cycle_count += 1
     counters = state.counters
     counters["cycles"] += 1
-    counters["cycles_without_imu"] += cyc.synthetic
+    counters["cycles_without_imu"] += prep.synthetic
     counters["frames_out"] += 5
     counters["resets"] += sum(reset)
-    return CycleResult(cyc.t, frames, out.body_vel, out.wheel_vel, out.tire_force,
-                       np.array(status, dtype=np.int64), out.x, out.std, mode, cyc.synthetic)
+    return CycleResult(prep.t, frames, out.body_vel, out.wheel_vel, out.tire_force,
+                       np.array(status, dtype=np.int64), out.x, out.std, mode, prep.synthetic)
 
 
-def _encode(state: ProcessorState, cyc: Cycle, out: tuple, status: list[int], mode: Mode,
-            fallback: bool, bad_signal: int, latency_us: float) -> list[can.Message]:
+def _encode(state: ProcessorState, prep: Prepared, out: tuple, status: list[int], mode: Mode,
+            latency_us: float) -> list[can.Message]:
     """VDYN_FL..RR and VDYN_STATUS of a cycle; values clipped into the DBC range by the
     compiled packers (a non-finite value is sent as 0 with Status INVALID).
     ``out`` = (body_vel, wheel_vel, tire_force, reset) as lists."""
     counter = state.cycle_count
-    t = cyc.t
+    t = prep.t
     frames = []
     bv, wv, tf, reset = out
     for c, (frame_id, _, pack) in enumerate(state.out_corner):
         data = pack(status[c], bv[c], wv[c], tf[c], counter)  # DBC order: Status, Body,...
         frames.append(fast_message(t, frame_id, data))
-    asm = state.assembler
-    missing = 0
-    data = cyc.data
-    for i in (*WHEEL, IMU):
-        if data[i] is None:
-            missing |= 1 << i
-    if asm.use_obstacle and data[OBSTACLE] is None:
-        missing |= 1 << OBSTACLE
-    if cyc.timed_out >> SPEED & 1:
-        missing |= 1 << SPEED
     reset_mask = reset[0] | reset[1] << 1 | reset[2] << 2 | reset[3] << 3
     proc = round(latency_us) if math.isfinite(latency_us) else 4095
     frame_id, _, pack = state.out_status
-    data = pack(int(mode), counter & 0xFFFF, proc, missing, (cyc.rejected | bad_signal) & 0x7F,
-                reset_mask, int(fallback),
+    data = pack(int(mode), counter & 0xFFFF, proc, prep.missing, prep.rejected, reset_mask,
+                int(prep.fallback),
                 int(latency_us > state.config.estimator.sample_time * 1e6), counter)
     frames.append(fast_message(t, frame_id, data))
     return frames
@@ -375,4 +410,5 @@ class FrameProcessor:
 
 
 __all__ = ["FrameProcessor", "CycleResult", "CornerStatus", "Mode", "ProcessorState",
-           "new_state", "process", "flush", "estimate", "default_backend", "CORNER_MESSAGES"]
+           "new_state", "process", "flush", "estimate", "prepare", "finish", "Prepared",
+           "default_backend", "CORNER_MESSAGES"]

@@ -23,7 +23,7 @@ from pathlib import Path
 import can
 
 from gateway.logio import open_writer, read_log
-from gateway.processor import FrameProcessor, estimate, new_state
+from gateway.processor import FrameProcessor, finish, new_state, prepare
 from vdyn.config import Config, load_config
 from vdyn.errors import LogFormatError, VdynError
 
@@ -127,7 +127,8 @@ BATCH = 512  # cycles per message between the two processes
 def _assemble(input_path: str, config: Config, conn) -> None:
     """Child process: read the log, check the frames, form the cycles (the processor's
     :class:`~gateway.cycle.Assembler`, exactly as :func:`~gateway.processor.process` drives
-    it), and send the closed cycles in order; then the counters, or the error."""
+    it), :func:`~gateway.processor.prepare` them and send them in order; then the counters, or
+    the error. The parent finishes them (:func:`~gateway.processor.finish`: bank, frames)."""
     gc.disable()  # a short-lived process of short-lived objects (see _no_cyclic_gc)
     try:
         state = new_state(config, backend="numpy")  # the bank is not stepped here
@@ -136,11 +137,12 @@ def _assemble(input_path: str, config: Config, conn) -> None:
         n_in = 0
         for msg in read_log(input_path):
             n_in += 1
-            batch.extend(asm.feed(msg))
+            for cyc in asm.feed(msg):
+                batch.append(prepare(state, cyc))
             if len(batch) >= BATCH:
                 conn.send(("cycles", batch, msg.timestamp))
                 batch = []
-        batch.extend(asm.flush())
+        batch.extend(prepare(state, cyc) for cyc in asm.flush())
         conn.send(("cycles", batch, asm.clock))
         conn.send(("end", (n_in, asm.counts, asm.stats), None))
     except (KeyboardInterrupt, BrokenPipeError):
@@ -190,10 +192,10 @@ def _replay_parallel(input_path: str | Path, output_path: str | Path, config: Co
                 break
             if writer is None:
                 writer = open_writer(output_path)
-            for cyc in payload:
+            for prep in payload:
                 if t_first is None:
-                    t_first = cyc.t
-                for m in estimate(state, cyc, 0.0).frames:
+                    t_first = prep.t
+                for m in finish(state, prep, 0.0).frames:
                     writer.on_message_received(m)
             t_last = max(t_last, t)
             if progress is not None and t_first is not None:
