@@ -4,15 +4,17 @@ exceptions python-can's interfaces raise when a bus goes away.
 ``BUS_ERRORS`` is what the shell treats as "bus lost, reconnect": ``can.CanError`` (every
 python-can interface error), ``OSError`` (sockets: SocketCAN ``ENETDOWN``/``ENOBUFS``, the
 remote client's ``ConnectionRefusedError``/``ConnectionResetError``/``BrokenPipeError``),
-``EOFError``, ``AssertionError`` (python-can-remote's handshake checks) and python-can-remote's
+``EOFError``, ``AssertionError`` (python-can-remote's handshake checks), ``ValueError`` and
+``struct.error`` (a garbled frame from a dying connection) and python-can-remote's
 ``WebsocketClosed`` (a vanished broker). A ``[can]`` table the interface refuses is a
-configuration error naming ``can``.
+configuration error naming ``can`` (a ConfigError, never retried).
 """
 
 from __future__ import annotations
 
 import logging
 import socket
+import struct
 from typing import Any
 
 import can
@@ -21,12 +23,13 @@ from vdyn.errors import ConfigError
 
 log = logging.getLogger("vdyn.gateway")
 
+_ERRORS: tuple[type[BaseException], ...] = (can.CanError, OSError, EOFError, AssertionError,
+                                            ValueError, struct.error)
 try:  # the remote client's socket errors are not CanErrors
     from can_remote.websocket import WebsocketClosed
-    BUS_ERRORS: tuple[type[BaseException], ...] = (can.CanError, OSError, EOFError,
-                                                    AssertionError, WebsocketClosed)
+    BUS_ERRORS: tuple[type[BaseException], ...] = (*_ERRORS, WebsocketClosed)
 except ImportError:
-    BUS_ERRORS = (can.CanError, OSError, EOFError, AssertionError)
+    BUS_ERRORS = _ERRORS
 
 
 def check_can(can_table: dict[str, Any]) -> None:
@@ -59,6 +62,6 @@ def close_bus(bus: can.BusABC | None, lost: bool) -> None:
             pass
     try:
         bus.shutdown()
-    except (*BUS_ERRORS, ValueError) as err:
+    except BUS_ERRORS as err:
         log.debug("bus shutdown: %s", err)
         bus._is_shutdown = True  # noqa: SLF001 - else BusABC.__del__ retries it and prints

@@ -31,6 +31,7 @@ from gateway.busio import BUS_ERRORS, check_can, close_bus, open_bus
 from gateway.notify import Notifier
 from gateway.publisher import NullPublisher, Publisher, ZenohPublisher
 from vdyn.config import Config, load_config
+from vdyn.errors import ConfigError
 
 log = logging.getLogger("vdyn.gateway")
 
@@ -71,6 +72,8 @@ class Gateway:
                     self.notifier.status(f"bus back after {self.outages[-1]:.2f} s")
                     self.record.reset_jitter()
                 return True
+            except ConfigError:
+                raise
             except BUS_ERRORS as err:
                 if not logged:
                     log.error("cannot open the bus %s: %s (retrying)", self.config.can, err)

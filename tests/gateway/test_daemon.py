@@ -178,6 +178,7 @@ def _gateway_proc(tmp_path, text: str) -> subprocess.Popen[str]:
     ('[can]\ninterface = "nosuchbus"\nchannel = "x"\n', "can.interface"),
     ('[gateway]\nreconect_max = 1.0\n', "gateway.reconect_max"),
     ('[zenoh]\nmode = "broker"\n', "zenoh.mode"),
+    ('[can]\ninterface = "remote"\nchannel = 5\n', 'table "can" is refused'),
 ])
 def test_bad_config_exits_2_naming_the_key(tmp_path, text, key):
     proc = _gateway_proc(tmp_path, text)
