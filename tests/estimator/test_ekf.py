@@ -101,6 +101,44 @@ def test_ekf_on_linear_model_equals_kalman_filter(corner_run):
     assert worst < 1e-9
 
 
+def test_ekf_measurement_subsets_equal_reduced_kalman_update(corner_run):
+    """Random subsets of the measurements: filterpy's KF update with the rows of H and R of
+    the valid measurements (and predict only when none is valid)."""
+    _, Y, _, R = corner_run
+    cfg = EstimatorConfig(kind="ekf")
+    dt, v = cfg.sample_time, 20.0
+    A = jac_f(np.zeros(5), 0.0, v, P_LIN)
+    hA = dt * A
+    Phi = np.eye(5) + hA + hA @ hA / 2 + hA @ hA @ hA / 6 + hA @ hA @ hA @ hA / 24
+    B = np.stack([f_ekf(np.zeros(5), 1.0, v, 0.0, P_LIN), f_ekf(np.zeros(5), 0.0, v, 1.0, P_LIN)],
+                 axis=1)
+    G = dt * (np.eye(5) + hA / 2 + hA @ hA / 6 + hA @ hA @ hA / 24) @ B
+    Hm = jac_h(np.zeros(5), 0.0, v, P_LIN)
+    Dm = np.stack([h_ekf(np.zeros(5), 1.0, v, 0.0, P_LIN), h_ekf(np.zeros(5), 0.0, v, 1.0, P_LIN)],
+                  axis=1)
+    Rm = np.diag(np.square(cfg.measurement_noise))
+    kf = KalmanFilter(dim_x=5, dim_z=3, dim_u=2)
+    kf.F, kf.B = Phi, G
+    kf.Q = np.diag(np.square(cfg.process_noise))
+    kf.P = cfg.initial_covariance_factor * kf.Q
+    kf.x = np.zeros(5)
+    f = EKF(P_LIN, cfg)
+    oracle_input = DamperInput(P_LIN, dt)
+    rng = np.random.default_rng(7)
+    for y, o in zip(Y[:300], R[:300]):
+        valid = rng.random(3) < 0.6
+        idx = np.flatnonzero(valid)
+        u = oracle_input.update(y[2], bool(valid[2]))
+        f.step(np.where(valid, y, np.nan), valid, v, o)
+        kf.predict(u=np.array([u, o]))
+        if idx.size:
+            kf.update((y - Dm @ np.array([u, o]))[idx], R=Rm[np.ix_(idx, idx)], H=Hm[idx])
+        assert f.dof == idx.size
+    sig = np.sqrt(np.diagonal(kf.P))
+    assert np.max(np.abs(f.x - kf.x) / np.maximum(np.abs(kf.x), sig)) < 1e-9
+    assert np.max(np.abs(f.P - kf.P) / np.outer(sig, sig)) < 1e-9
+
+
 def test_ekf_tracks_the_quarter_car(corner_run):
     X, Y, F, R = corner_run
     f = EKF(VehicleParams(), EstimatorConfig(kind="ekf"))

@@ -86,9 +86,11 @@ def assert_close(a, b, prior, pred, tol=1e-12):
     assert np.all(np.abs(xa - xb) <= tol * scale)
 
 
-@pytest.fixture(scope="module", params=["srukf", "srukf_xo", "ekf"])
+@pytest.fixture(scope="module", params=[("srukf", 1), ("srukf_xo", 1), ("ekf", 1), ("srukf", 3),
+                                        ("ekf", 2)], ids=lambda p: f"{p[0]}-substeps{p[1]}")
 def banks(request, compiled_kernels):
-    cfg = EstimatorConfig(kind=request.param, sigma_alpha=0.6)
+    kind, substeps = request.param
+    cfg = EstimatorConfig(kind=kind, sigma_alpha=0.6, integration_substeps=substeps)
     return (EstimatorBank(cfg, CORNERS, backend="numpy"),
             EstimatorBank(cfg, CORNERS, backend="numba"))
 
