@@ -1,15 +1,11 @@
 """``vdyn gateway --config FILE``: the service shell around the frame processor.
 
-It reads the config, opens ``can.Bus`` and Zenoh, calls sd_notify, then loops
-recv → ``FrameProcessor.process`` → send → publish. Everything between frames in and frames out
-is the processor's (deterministic, shared with ``vdyn replay``); this module only owns time,
-I/O and health. Per cycle it measures the gateway latency (monotonic time of the last input
-frame of the cycle → its output frames handed to the bus) and the cycle-to-cycle jitter.
-
-A bus error or a vanished broker is logged once, reported INVALID (Zenoh status, sd_notify
-STATUS), and the bus is reopened with exponential backoff (``[gateway] reconnect_min`` ..
-``reconnect_max``) without a restart. ``WATCHDOG=1`` goes out only while cycles complete.
-SIGTERM/SIGINT stop the loop within one receive timeout and print a summary.
+Reads the config, opens ``can.Bus`` and Zenoh, calls sd_notify, then loops recv →
+``FrameProcessor.process`` → send → publish; frames in to frames out is the processor's (shared
+with ``vdyn replay``), this module owns only time, I/O and health. Per cycle it records the
+latency (last input frame received → output frames handed to the bus) and the jitter. A lost
+bus is logged once, reported INVALID and reopened with backoff, without a restart; WATCHDOG=1
+only while cycles complete; SIGTERM/SIGINT stop within one receive timeout, with a summary.
 """
 
 from __future__ import annotations
@@ -86,6 +82,7 @@ class Gateway:
         return False
 
     def bus_lost(self, err: BaseException) -> bool:
+        """Log once, report INVALID, reconnect; False when stopped meanwhile."""
         log.error("bus lost: %s: %s (status INVALID, reconnecting)", type(err).__name__, err)
         close_bus(self.bus, lost=True)
         self.bus = None
