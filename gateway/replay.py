@@ -255,14 +255,9 @@ def _progress_printer() -> Callable[[float, int], None]:
 
 
 def default_jobs() -> int:
-    """2 when a second core is free (two processes only pay off then), else 1; either way the
-    output is the same."""
-    cpus = os.cpu_count() or 1
-    try:
-        load = os.getloadavg()[0]
-    except OSError:
-        load = 0.0
-    return 2 if cpus >= 2 and load <= cpus - 1 else 1
+    """2 on a multi-core machine, else 1 (the output is the same). Measured with ``vdyn bench``:
+    with a free core two processes are faster; on a loaded machine they are as fast as one."""
+    return 2 if (os.cpu_count() or 1) >= 2 else 1
 
 
 def run(args: argparse.Namespace) -> int:
@@ -291,7 +286,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="estimator bank backend (default: numba when available)")
     p.add_argument("--jobs", type=int, choices=(1, 2), default=0,
                    help="1: one process; 2: read+check+cycles and estimate+write in two "
-                        "processes (same output; default 2 when a second core is free)")
+                        "processes (same output; default 2 on a multi-core machine)")
     p.set_defaults(func=run)
 
 
