@@ -20,8 +20,9 @@ How a cycle is formed (README "Bus"; times are frame timestamps, P = ``sample_ti
 4. **Missing IMU.** When no IMU frame has come ``imu_grace`` after the expected instant
    t_{k-1} + P, cycle k is opened without it at t_{k-1} + P (the grid goes on; ``synthetic``),
    and the wheel frames bind to it as above. So every period yields a cycle (and all four VDYN
-   frames) while any frame or the caller's ``now`` moves time on, up to ``max_gap`` of complete
-   silence; after that the filters are reset and the grid restarts at the next frame.
+   frames) while any frame or the caller's ``now`` moves time on, up to ``max_gap`` without a
+   sensor frame (vdyn's own and unknown frames do not count); after that the filters are reset
+   and the grid restarts at the next sensor frame.
 
 Speed (20 ms) does not bind: the newest used value and its time are kept (:attr:`speed`).
 Time only moves forward: a frame stamped before the latest time seen is handled at that time.
@@ -167,16 +168,16 @@ class Assembler:
         else:
             t = self.clock
             out = []
-        self.last_frame = t
-        if self.last_t is None and self.open is None:
-            self.last_t = t - self.period  # anchor the grid: an IMU is expected at t
-            self._update_due()
         entry = self.checkers.get(msg.arbitration_id)
-        if entry is None:
+        if entry is None:  # moves time on, but is no sign of life of the sensors
             self.stats["ignored" if msg.arbitration_id in self.own_ids else "unknown_id"] += 1
             if msg.arbitration_id not in self.own_ids:
                 self.counts["unknown_id"] += 1
             return out
+        self.last_frame = t
+        if self.last_t is None and self.open is None:
+            self.last_t = t - self.period  # anchor the grid: an IMU is expected at t
+            self._update_due()
         i, checker = entry
         status = checker.check(msg, t)
         used = status in _USED

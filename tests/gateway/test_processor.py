@@ -237,3 +237,18 @@ def test_long_silence_resets_the_filters(bus, clean_run):
     after = (t > 1.0 + shift) & (t < 1.3 + shift)
     assert (status[after] == CornerStatus.INVALID).all()  # re-converging
     assert (status[t > 1.6 + shift] == CornerStatus.OK).all()
+
+
+def test_own_frames_do_not_keep_the_cycles_alive(bus, clean_run):
+    """vdyn's own outputs looped back (or unknown ids) move time on but are no sensor: after
+    max_gap without a sensor frame the cycles stop, whatever else is on the bus."""
+    frames = [m for m in clean_run.frames if m.timestamp < 0.5]
+    echo = [bus.codec.encode("VDYN_FL", {"Status": 0, "BodyVel": 0.0, "WheelVel": 0.0,
+                                         "TireForce": 3000.0}, k, 0.5 + 0.004 * k)
+            for k in range(500)]  # 2 s of own frames only
+    results, proc = bus.run_all(frames + echo)
+    t = np.array([r.t for r in results])
+    assert t[-1] <= frames[-1].timestamp + 1.0 + 1e-9
+    assert proc.stats["ignored"] == 500
+    alone, _ = bus.run_all(echo)
+    assert alone == []
