@@ -17,7 +17,7 @@ data ID mode BOTH; the alive counter runs 0..14 and wraps (15 is invalid in Prof
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -221,16 +221,16 @@ class Codec:
         self._packers = {m.frame_id: _compile_packer(m) for m in self.layouts}
         self._frame_packers = {m.frame_id: _compile_frame_packer(m) for m in self.layouts}
 
-    def decoder(self, frame_id: int):
+    def decoder(self, frame_id: int) -> Callable[[int], tuple[float, ...]]:
         """The compiled decoder of a message: payload as a little-endian int -> values."""
         return self._decoders[frame_id]
 
-    def packer(self, frame_id: int):
+    def packer(self, frame_id: int) -> Callable[..., int]:
         """The compiled packer of a message: ``(values..., counter) -> payload int``; values
         clipped into the DBC range, a non-finite value encodes as 0 (clipped)."""
         return self._packers[frame_id]
 
-    def frame_packer(self, frame_id: int):
+    def frame_packer(self, frame_id: int) -> Callable[..., bytearray]:
         """``(values..., counter) -> bytearray``: packed, clipped and E2E protected."""
         return self._frame_packers[frame_id]
 
