@@ -88,10 +88,6 @@ class EstimatorBank:
         if models is not None:
             if len(models) != N_CORNER:
                 raise EstimatorError(f"the bank needs {N_CORNER} models, got {len(models)}")
-            if config.kind == "ekf":
-                raise EstimatorError('estimator kind "ekf" uses its own analytic model; a '
-                                     'prediction model (model = "fmu") needs kind "srukf" or '
-                                     '"srukf_xo"')
             backend = "numpy"
         self.config = config
         self.corners = tuple(corners)
@@ -107,8 +103,14 @@ class EstimatorBank:
             self._compiled = CompiledBank(config, self.corners, self.health)
 
     def _make_filters(self, models: Sequence[PredictionModel] | None) -> list[SRUKF | EKF]:
-        if self.kind == "ekf":
+        if self.kind == "ekf" and models is None:
             return [EKF(p, self.config) for p in self.corners]
+        if self.kind == "ekf":
+            # a prediction model (FMU) has the damper inside: EKF on the whole model with
+            # central-difference Jacobians of the RK4 step (estimator.fmu.ekf)
+            from estimator.fmu.ekf import ModelEKF
+
+            return [ModelEKF(m, self.config) for m in models]  # type: ignore[misc]
         ms = models if models is not None else [NativeModel(p) for p in self.corners]
         return [SRUKF(m, self.config) for m in ms]
 

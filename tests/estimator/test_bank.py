@@ -131,12 +131,22 @@ def test_a_fault_in_one_corner_leaves_the_others_bit_identical(kind, backend, co
     assert [k for k, o in enumerate(dirty) if o.reset[2]] == [10, 11, 30]
 
 
-def test_models_force_the_numpy_path_and_ekf_refuses_them():
+def test_models_force_the_numpy_path_and_ekf_runs_on_them():
     models = [NativeModel(VehicleParams()) for _ in range(4)]
     bank = EstimatorBank(EstimatorConfig(), [VehicleParams()] * 4, "numba", models=models)
     assert bank.backend == "numpy"
-    with pytest.raises(EstimatorError, match="ekf"):
-        EstimatorBank(EstimatorConfig(kind="ekf"), [VehicleParams()] * 4, models=models)
+    ekf = EstimatorBank(EstimatorConfig(kind="ekf"), [VehicleParams()] * 4, models=models)
+    assert ekf.backend == "numpy"
+    from estimator.fmu.ekf import ModelEKF
+
+    single = ModelEKF(NativeModel(VehicleParams()), EstimatorConfig(kind="ekf"))
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        y = rng.normal([0.0, 0.0, 0.0], [0.5, 2.0, 0.002], size=(4, 3))
+        out = ekf.step(y, np.ones((4, 3), dtype=bool), 10.0, np.zeros(4))
+        single.step(y[2], np.ones(3, dtype=bool), 10.0, 0.0)
+    assert not out.reset.any()
+    np.testing.assert_array_equal(out.x[2], single.x)  # the bank runs ModelEKF on models
     with pytest.raises(EstimatorError, match="backend"):
         EstimatorBank(EstimatorConfig(), [VehicleParams()] * 4, backend="cuda")
     with pytest.raises(EstimatorError, match="4 corners"):
