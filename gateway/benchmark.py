@@ -128,9 +128,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             w.on_message_received(m)
         w.stop()
         out["load_average"] = os.getloadavg()[0]
-        cpu0 = time.process_time()
         s = replay(src, Path(tmp) / "out.log", Config())
-        cpu = time.process_time() - cpu0
+        cpu = s.cpu
         one = s.log_span / s.wall
         out["replay_log_seconds"] = s.log_span
         out["replay_x_realtime_1proc"] = one

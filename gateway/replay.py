@@ -37,6 +37,7 @@ class ReplaySummary:
     stats: dict
     log_span: float
     wall: float
+    cpu: float = 0.0  # CPU time (s) of this process over the same span
 
     def lines(self) -> list[str]:
         s = self.stats
@@ -93,6 +94,7 @@ def _replay(input_path: str | Path, output_path: str | Path, config: Config,
     t_start = first.timestamp
     t_last = t_start
     wall0 = time.perf_counter()
+    cpu0 = time.process_time()
     pending: list[can.Message] = []  # input frames not yet written (--all)
     try:
         for chunk in _chunks(_prepend(first, frames), CHUNK):
@@ -116,7 +118,8 @@ def _replay(input_path: str | Path, output_path: str | Path, config: Config,
                     writer.on_message_received(m)
     finally:
         writer.stop()
-    return ReplaySummary(proc.stats, t_last - t_start, time.perf_counter() - wall0)
+    return ReplaySummary(proc.stats, t_last - t_start, time.perf_counter() - wall0,
+                         time.process_time() - cpu0)
 
 
 # --- two processes: reading + checks + cycle formation | estimation + encoding + writing ----
@@ -178,6 +181,7 @@ def _replay_parallel(input_path: str | Path, output_path: str | Path, config: Co
         state = new_state(config, backend=backend)
         state.bank.warm_up()
         wall0 = time.perf_counter()
+        cpu0 = time.process_time()
         t_first = None
         t_last = 0.0
         while True:
@@ -216,7 +220,8 @@ def _replay_parallel(input_path: str | Path, output_path: str | Path, config: Co
     state.assembler.counts.update(counts)
     state.assembler.stats.update(stats)
     span = t_last - (t_first if t_first is not None else t_last)
-    return ReplaySummary(state.stats, span, time.perf_counter() - wall0)
+    return ReplaySummary(state.stats, span, time.perf_counter() - wall0,
+                         time.process_time() - cpu0)
 
 
 def _prepend(first: can.Message, rest: Iterator[can.Message]) -> Iterator[can.Message]:
