@@ -26,7 +26,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.stats import chi2
 
 from estimator.params import EstimatorConfig
 
@@ -40,10 +39,44 @@ CONVERGE_TIME = 0.5  # s without a reset until an estimate counts as converged
 STATE_LIMIT = 1e3  # |x_i| beyond this (m, m/s) is divergence
 
 
+def chi2_sf(x: float, dof: int) -> float:
+    """Chi-square survival function 1 - CDF in closed form for dof 1..3 (half-integer
+    incomplete gamma); the complementary form keeps its precision in the far tail."""
+    if x <= 0.0:
+        return 1.0
+    if dof == 1:
+        return math.erfc(math.sqrt(x / 2.0))
+    if dof == 2:
+        return math.exp(-x / 2.0)
+    if dof == 3:
+        return math.erfc(math.sqrt(x / 2.0)) + math.sqrt(2.0 * x / math.pi) * math.exp(-x / 2.0)
+    raise ValueError(f"dof must be 1, 2 or 3, not {dof}")
+
+
+def chi2_ppf(probability: float, dof: int) -> float:
+    """Quantile: the x with CDF(x) = probability, by bisection on :func:`chi2_sf`.
+
+    Written out rather than taken from scipy.stats: scipy.stats alone would add ~60 MB and
+    0.5 s to the service's start-up for three numbers."""
+    tail = 1.0 - probability
+    lo, hi = 0.0, 1.0
+    while chi2_sf(hi, dof) > tail:
+        hi *= 2.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if chi2_sf(mid, dof) > tail:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo <= 1e-15 * hi:
+            break
+    return 0.5 * (lo + hi)
+
+
 def nis_gates(probability: float) -> np.ndarray:
     """Chi-square gate per dof 0..3 (dof 0: never fails)."""
     gates = np.full(4, np.inf)
-    gates[1:] = chi2.ppf(probability, np.arange(1, 4))
+    gates[1:] = [chi2_ppf(probability, k) for k in (1, 2, 3)]
     return gates
 
 

@@ -30,6 +30,16 @@ def test_gates_are_chi_square_quantiles():
     np.testing.assert_allclose(g[1:], [15.137, 18.421, 21.108], rtol=1e-4)
 
 
+@pytest.mark.parametrize("p", [0.5, 0.9, 0.99, 0.9999, 0.999999])
+def test_closed_form_chi_square_equals_scipy(p):
+    from scipy.stats import chi2  # the oracle; the library itself does without scipy.stats
+
+    for dof in (1, 2, 3):
+        assert hl.chi2_ppf(p, dof) == pytest.approx(chi2.ppf(p, dof), rel=1e-10)
+        assert hl.chi2_sf(chi2.ppf(p, dof), dof) == pytest.approx(chi2.sf(chi2.ppf(p, dof), dof),
+                                                                  rel=1e-10)
+
+
 @pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_nan_inputs_reset(kind, backend, compiled_kernels):
