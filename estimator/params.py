@@ -161,7 +161,7 @@ class EstimatorConfig:
     # tuned by `vdyn tune` over a mix of roads, plants and perturbed vehicles
     # (hil/data/tuned_srukf.toml)
     process_noise: tuple[float, ...] = (
-        2.05376e-09, 4.19223e-07, 4.32658e-07, 0.00343303, 0.0113072)
+        1.86275e-06, 1.98957e-06, 1.06703e-07, 0.00352507, 0.0101669)
     initial_covariance_factor: float = 10.0
     sigma_alpha: float = 1.0
     sigma_beta: float = 2.0
