@@ -73,7 +73,8 @@ class PlantParams:
             tire_damping=c.tire_damping * f(),
             damper_force=tuple(v * damper for v in c.damper_force)) for c in self.corners)
         g = self.geometry
-        geometry = replace(g, roll_inertia=g.roll_inertia * f(), pitch_inertia=g.pitch_inertia * f())
+        geometry = replace(g, roll_inertia=g.roll_inertia * f(),
+                           pitch_inertia=g.pitch_inertia * f())
         return replace(self, corners=corners, geometry=geometry)
 
 

@@ -243,15 +243,15 @@ def run_command(args: argparse.Namespace) -> int:
         res = tune(kind, cases, args.config, INITIAL_Q, args.maxiter, args.popsize,
                    args.workers, args.polish, args.held_out)
         results.append(res)
+        q: list[float] = res["process_noise"]  # type: ignore[assignment]
         note = f"kind {kind}, J = {res['cost']:.4f} over {len(cases)} cases"
         out = Path(args.output)
         if len(kinds) > 1:
             out = out.with_name(f"{out.stem}_{kind}{out.suffix}")
-        write_config(out, kind, res["process_noise"], note)  # type: ignore[arg-type]
+        write_config(out, kind, q, note)
         if args.store:
-            write_config(DATA / f"tuned_{kind}.toml", kind, res["process_noise"], note)  # type: ignore[arg-type]
-        print(f"vdyn tune: {kind} process_noise = {_fmt(res['process_noise'])} -> {out}",  # type: ignore[arg-type]
-              file=sys.stderr)
+            write_config(DATA / f"tuned_{kind}.toml", kind, q, note)
+        print(f"vdyn tune: {kind} process_noise = {_fmt(q)} -> {out}", file=sys.stderr)
     if args.json:
         print(json.dumps(results if len(results) > 1 else results[0], indent=2))
     return 0

@@ -101,7 +101,8 @@ def test_rig_sweep_velocity_is_the_derivative(phase):
     z, zd = rig.at(t)
     num = np.gradient(z, t, axis=0)
     inner = slice(1, -1)
-    assert np.max(np.abs(num - zd)[inner]) < 1e-2 * np.max(np.abs(zd))  # kinks: ramp end, amplitude corner
+    # 1 %: the numerical derivative is off at the kinks (ramp end, amplitude corner)
+    assert np.max(np.abs(num - zd)[inner]) < 1e-2 * np.max(np.abs(zd))
     assert np.max(np.abs(z)) <= 0.015 + 1e-12
     if phase[1]:
         assert np.allclose(z[:, 1], -z[:, 0])
