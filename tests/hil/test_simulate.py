@@ -128,3 +128,26 @@ def test_cli_list_and_simulate(tmp_path, capsys):
                  "--truth", str(truth)]) == 0
     assert log.stat().st_size > 0 and load_truth(truth)["t"].size == 126
     assert main(["simulate", "nowhere", "-o", str(log)]) == 2
+
+
+def test_imu_lever_arm_signs_reconstruct_the_corner_accelerations():
+    """ISO 8855 signs end to end: the IMU off the centre of gravity reads heave + y roll_acc -
+    x pitch_acc, and the processor's lever-arm correction from the rates brings every corner's
+    body acceleration closer to the truth than the plain IMU value (paper eq. 4)."""
+    from dataclasses import replace
+
+    from hil.sensors import corner_body_accel
+    from vdyn.config import load_config
+
+    base = load_config(None)
+    config = replace(base, geometry=replace(base.geometry, imu_position=(0.3, -0.2, 0.1)),
+                     sensors=replace(base.sensors, body_accel_noise=0.0, rate_noise=0.0))
+    run = simulate("iso-c-15", 4.0, config, seed=3, encode=False)
+    sv = run.sensors
+    corner_acc = np.gradient(run.truth.body_vel, run.t, axis=0)
+    plain = corner_body_accel(sv, config.geometry, 0.004, lever_arm=False)
+    lever = corner_body_accel(sv, config.geometry, 0.004, tau=0.004)
+    for c in range(4):
+        e_plain = np.std(plain[50:-50, c] - corner_acc[50:-50, c])
+        e_lever = np.std(lever[50:-50, c] - corner_acc[50:-50, c])
+        assert e_lever < 0.5 * e_plain, (c, e_lever, e_plain)
