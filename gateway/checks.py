@@ -129,6 +129,13 @@ class MessageChecker:
         self._last_raw: list[float | None] = [None] * n
         self._same = [0] * n
 
+    def restart(self) -> None:
+        """Forget the timing and the counter (the stream's clock went back): the next frame is
+        INITIAL. The bad-frame hysteresis is kept."""
+        self.last_counter = None
+        self.last_seen = float("-inf")
+        self.last_used = float("-inf")
+
     def timed_out(self, t: float) -> bool:
         """No usable frame for longer than the timeout (timeout_factor x cycle time)."""
         return t - self.last_used > self.timeout

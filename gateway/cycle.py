@@ -26,6 +26,15 @@ How a cycle is formed (README "Bus"; times are frame timestamps, P = ``sample_ti
 
 Speed (20 ms) does not bind: the newest used value and its time are kept (:attr:`speed`).
 Time only moves forward: a frame stamped before the latest time seen is handled at that time.
+
+5. **Clock discontinuities.** A frame stamped more than ``max_gap`` away from the stream's time
+   (ahead or behind) is held, and time does not move while it is held. If the next frame is
+   within ``max_gap`` of it, the step is real (a pause in a log, logs joined, a clock step): a
+   step forward is a silence as in 4; a step back restarts the stream at the new time (cycle
+   grid, timeouts and counters start over, filters reset; counted as ``time_steps``). Otherwise
+   the held frame was a lone bad timestamp: it is dropped (cause ``timestamp``) and the stream
+   goes on as if it had not come -- one corrupt timestamp in a log costs one frame, not the
+   rest of the log.
 """
 
 from __future__ import annotations
@@ -100,6 +109,7 @@ class Assembler:
         self.pending_seen = [-math.inf] * 7  # arrival of the newest pending frame, per input
         self.speed = (math.nan, -math.inf)  # (m/s, time) of the newest used speed
         self.gap_reset = False  # set when a silence longer than max_gap passed
+        self.held: can.Message | None = None  # a frame far off the stream's time (rule 5)
         self._due = math.inf
         self.stats = Counter()
 
@@ -110,8 +120,8 @@ class Assembler:
         ``max_gap`` of silence, stop and flag ``gap_reset`` (live and replay agree: cycles are
         filled up to the end of the gap whatever the caller's call pattern)."""
         out: list[Cycle] = []
-        if t <= self.clock:
-            return out
+        if t <= self.clock or self.held is not None:
+            return out  # (a held frame stops time until the next frame judges it)
         self.clock = t
         silent_until = self.last_frame + self.cfg.max_gap
         if t < self._due and t <= silent_until:
@@ -151,13 +161,47 @@ class Assembler:
                 out.append(self._close())
 
     def flush(self) -> list[Cycle]:
-        """Close the open cycle now (end of a log): no cycle is opened without an IMU."""
+        """Close the open cycle now (end of a log): no cycle is opened without an IMU. A frame
+        still held (rule 5) has nothing after it to judge it by and is dropped."""
+        if self.held is not None:
+            self.held = None
+            self.counts["timestamp"] += 1
         return [self._close()] if self.open is not None else []
 
     # --- frames -----------------------------------------------------------------------------
 
     def feed(self, msg: can.Message) -> list[Cycle]:
-        """Check one frame and bind it; returns the cycles this closed (with ``advance``)."""
+        """Check one frame and bind it; returns the cycles this closed (with ``advance``).
+        A frame far off the stream's time is held until the next one tells (rule 5)."""
+        held = self.held
+        if held is not None:
+            self.held = None
+            if abs(msg.timestamp - held.timestamp) <= self.cfg.max_gap:  # a real clock step
+                if held.timestamp < self.clock:
+                    self._restart()
+                return self._feed(held) + self.feed(msg)
+            self.counts["timestamp"] += 1  # a lone bad timestamp: dropped
+        if self.clock > -math.inf and abs(msg.timestamp - self.clock) > self.cfg.max_gap:
+            self.held = msg
+            return []
+        return self._feed(msg)
+
+    def _restart(self) -> None:
+        """Time went back (rule 5): start the stream over at the next frame's time."""
+        self.stats["time_steps"] += 1
+        for checker in self.by_index:
+            checker.restart()
+        self.clock = self.last_frame = -math.inf
+        self.open = None
+        self.last_t = None
+        self.pending = [None] * 7
+        self.pending_rejected = 0
+        self.pending_seen = [-math.inf] * 7
+        self.speed = (math.nan, -math.inf)
+        self.gap_reset = True
+        self._update_due()
+
+    def _feed(self, msg: can.Message) -> list[Cycle]:
         t = msg.timestamp
         if t > self.clock:
             if t >= self._due or t > self.last_frame + self.cfg.max_gap:

@@ -122,6 +122,7 @@ class ProcessorState:
         out["rejected_total"] = sum(a.counts.values())
         out["superseded"] = a.stats.get("superseded", 0)
         out["ignored"] = a.stats.get("ignored", 0)
+        out["time_steps"] = a.stats.get("time_steps", 0)
         return out
 
 

@@ -47,7 +47,8 @@ class ReplaySummary:
                 f"frames in {s['frames_in']}, out {s['frames_out']}",
                 f"rejected {s['rejected_total']}: {rej}",
                 f"filter resets {s['resets']} (+{s['gap_resets']} after silences), "
-                f"superseded {s['superseded']}, ignored {s['ignored']}",
+                f"superseded {s['superseded']}, ignored {s['ignored']}, "
+                f"clock steps {s.get('time_steps', 0)}",
                 f"{self.log_span:.1f} s of log in {self.wall:.2f} s ({speed:.0f}x real time)"]
 
 
