@@ -4,7 +4,8 @@ state and work buffers, and calls :func:`estimator.kernels.bank_step` once per s
 Packing (indices in :mod:`estimator.kernels`): a model row per corner
 ``[m_b, m_w, k_b, k_w, d_w, i_a, i_b, F_f,const, epsilon_f, beta, n_points, v_1..v_N, F_1..F_N]``
 (maps padded to the longest one), a float constant vector ``[T_s, gamma, W0m, W0c, Wi, sqrt(Q)
-diag (5), sqrt(R) diag (3), sqrt(P_ini) diag (5), NIS gates dof 0..3]`` and an int vector
+diag (5), sqrt(R) diag (3), sqrt(P_ini) diag (5), NIS gates dof 0..3, adaptive R gain a,
+threshold kappa, lambda_max, channels adapted (3)]`` and an int vector
 ``[substeps, redraw, nis_reset_steps, converge_steps]``.
 """
 
@@ -16,6 +17,7 @@ import numpy as np
 
 from estimator import health as hl
 from estimator import kernels as kn
+from estimator.adaptive import smoothing_gain
 from estimator.params import EstimatorConfig, VehicleParams
 from estimator.sigma_points import Array, merwe_weights
 
@@ -49,6 +51,10 @@ def pack_consts(config: EstimatorConfig) -> Array:
     C[kn.C_SINI:kn.C_SINI + 5] = np.sqrt(config.initial_covariance_factor) * np.asarray(
         config.process_noise)
     C[kn.C_GATE:kn.C_GATE + 4] = hl.nis_gates(config.nis_gate_probability)
+    C[kn.C_ADG] = smoothing_gain(config)
+    C[kn.C_ADK] = config.adaptive_r_threshold
+    C[kn.C_ADM] = config.adaptive_r_max
+    C[kn.C_ADC:kn.C_ADC + 3] = config.adaptive_r_channels
     return C
 
 
@@ -62,7 +68,8 @@ class CompiledBank:
     """State and buffers of the compiled four-corner filters (SR-UKF, SR-UKF_xo or EKF).
 
     ``S`` holds lower factors S_x (SR-UKF) or covariances P (EKF); ``aux`` the EKF's damper
-    history [z_last, age, rate]; the health counters are those of the ``health`` object.
+    history [z_last, age, rate] and the adaptive-R means <nu^2> (3), <s> (3) of
+    :mod:`estimator.adaptive`; the health counters are those of the ``health`` object.
     """
 
     def __init__(self, config: EstimatorConfig, corners: Sequence[VehicleParams],
@@ -75,7 +82,7 @@ class CompiledBank:
         self.H = health.counters
         self.x = np.zeros((n, kn.NX))
         self.S = np.zeros((n, kn.NX, kn.NX))
-        self.aux = np.zeros((n, 3))
+        self.aux = np.zeros((n, kn.N_AUX))
         self.work = np.zeros(kn.N_WORK)
         for c in range(n):
             self.reset(c)

@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from estimator import quarter_car as qc
+from estimator.adaptive import NoiseAdapter
 from estimator.jacobians import h_ekf, jac_h, rk4_with_jacobian
 from estimator.params import EstimatorConfig, VehicleParams
 from estimator.sigma_points import Array, solve_lower, solve_lower_t
@@ -73,11 +74,15 @@ class EKF:
         1. u       = F_d,map(-(z_d,k - z_d,k-1) / T_s)            (fictitious input)
         2. x^-     = RK4(f, x, u, v, xd_o, T_s),  Phi = d x^- / d x (Jacobian of the RK4 step)
         3. P^-     = Phi P Phi^T + Q
-        4. H       = dh/dx (x^-, u)[valid],  S = H P^- H^T + R     (eq. 11)
+        4. H       = dh/dx (x^-, u)[valid],  S = H P^- H^T + Lambda R  (eq. 11)
         5. K       = P^- H^T S^-1                                    (Cholesky solve)
         6. x       = x^- + K (y - h(x^-, u))
-        7. P       = (I - K H) P^- (I - K H)^T + K R K^T             (Joseph form)
+        7. P       = (I - K H) P^- (I - K H)^T + K Lambda R K^T      (Joseph form)
         8. NIS     = nu^T S^-1 nu
+        9. <nu^2>, <s> <- smoothed nu_k^2, s_k = (H P^- H^T)_kk + R_k
+
+    Lambda = diag(lambda_k) is the adaptive measurement noise of :mod:`estimator.adaptive`
+    (as in :class:`~estimator.srukf.SRUKF`); ``adaptive_r_max = 1`` gives the plain EKF.
     """
 
     def __init__(self, params: VehicleParams, config: EstimatorConfig) -> None:
@@ -87,6 +92,7 @@ class EKF:
         self.R = np.diag(np.asarray(config.measurement_noise, dtype=float) ** 2)
         self.P_ini = initial_factor(config) ** 2
         self.damper = DamperInput(params, config.sample_time)
+        self.adapter = NoiseAdapter(config)
         self.reset()
 
     def reset(self) -> None:
@@ -94,6 +100,7 @@ class EKF:
         self.x = np.zeros(N_X)
         self.P = self.P_ini.copy()
         self.damper.reset()
+        self.adapter.reset()
         self.u = 0.0
         self.nis = 0.0
         self.dof = 0
@@ -122,7 +129,9 @@ class EKF:
             return 0.0
         H = jac_h(self.x, self.u, v, self.params)[idx]
         nu = np.asarray(y, dtype=float)[idx] - h_ekf(self.x, self.u, v, xd_o, self.params)[idx]
-        S = H @ self.P @ H.T + self.R[np.ix_(idx, idx)]
+        R = self.R[np.ix_(idx, idx)] * self.adapter.scale(idx)  # Lambda R (estimator.adaptive)
+        HPH = H @ self.P @ H.T
+        S = HPH + R
         try:
             L = np.linalg.cholesky(S)
         except np.linalg.LinAlgError:
@@ -131,9 +140,10 @@ class EKF:
         K = solve_lower_t(L, solve_lower(L, H @ self.P)).T  # K = P H' S^-1
         self.x = self.x + K @ nu
         IKH = np.eye(N_X) - K @ H
-        self.P = IKH @ self.P @ IKH.T + K @ self.R[np.ix_(idx, idx)] @ K.T  # Joseph form
+        self.P = IKH @ self.P @ IKH.T + K @ R @ K.T  # Joseph form
         e = solve_lower(L, nu)
         self.nis = float(e @ e)  # nu' S^-1 nu
+        self.adapter.observe(idx, nu, np.diagonal(HPH) + np.diagonal(self.R)[idx])  # 9.
         return self.nis
 
     def step(self, y: Array, valid: Array, v: float, xd_o: float = 0.0) -> float:

@@ -11,6 +11,9 @@ A corner is reset to its safe state (x = 0 static equilibrium, S_x = sqrt(P_ini)
 3. the normalised innovation squared exceeded the chi-square gate of probability
    ``nis_gate_probability`` (dof = number of measurements used) in ``nis_reset_steps``
    consecutive updates: ``CAUSE_NIS``. Steps without a measurement neither count nor clear.
+   The NIS is that of the adapted measurement noise (:mod:`estimator.adaptive`): a channel
+   whose model no longer fits is first de-weighted (at most ``adaptive_r_max``), so this rule
+   fires only when the mismatch outgrows that, or on a true divergence.
 
 A legitimate obstacle (a curb strike) gives large innovations for some tens of milliseconds;
 with the defaults (p = 0.9999, 50 steps = 0.2 s) the filter has re-locked long before the

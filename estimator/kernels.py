@@ -31,7 +31,12 @@ P_MAP = 11
 # float constants
 C_DT, C_GAMMA, C_W0M, C_W0C, C_WI = range(5)
 C_SQQ, C_SQR, C_SINI, C_GATE = 5, 10, 13, 18
-N_CONSTS = 22
+C_ADG, C_ADK, C_ADM = 22, 23, 24  # adaptive R: smoothing gain a, threshold kappa, lambda_max
+C_ADC = 25  # adaptive R: channel k adapted (1.0) or not (0.0), k = 0..2
+N_CONSTS = 28
+# per-corner aux state: EKF damper history [z_last, age, rate], adaptive R <nu^2> (3), <s> (3)
+AUX_PN, AUX_PS = 3, 6
+N_AUX = 9
 # int constants
 I_SUB, I_REDRAW, I_RESET, I_CONV = range(4)
 N_WORK = 512
@@ -235,7 +240,45 @@ def _srukf_predict(x, S, v, xdo, m, C, I, work):
 
 
 @njit(cache=True, error_model="numpy")
-def _srukf_innovation(x, S, y, valid, mv, v, xdo, m, C, I, work):
+def _adapt_scale(aux, k, C):
+    """lambda_k = clip(<nu_k^2> / (kappa <s_k>), 1, lambda_max) (adaptive.NoiseAdapter.scale)."""
+    ps = aux[AUX_PS + k]
+    if C[C_ADC + k] != 0.0 and ps > 0.0:
+        return min(max(aux[AUX_PN + k] / (C[C_ADK] * ps), 1.0), C[C_ADM])
+    return 1.0
+
+
+@njit(cache=True, error_model="numpy")
+def _adapt_observe(aux, valid, nu, s, C):
+    """The smoothed <nu_k^2>, <s_k> of the valid channels (adaptive.NoiseAdapter.observe)."""
+    a = C[C_ADG]
+    c = 0
+    for k in range(3):
+        if valid[k]:
+            aux[AUX_PN + k] += a * (nu[c] * nu[c] - aux[AUX_PN + k])
+            aux[AUX_PS + k] += a * (s[c] - aux[AUX_PS + k])
+            c += 1
+
+
+@njit(cache=True, error_model="numpy")
+def _srukf_observe(aux, valid, mv, C, work):
+    """Step 15: s_k = sum_i Wc_i (Y_ik - y^_k)^2 + R_k into the adaptive means."""
+    W0c, Wi = C[C_W0C], C[C_WI]
+    Y = work[160:193].reshape((NS, 3))
+    yh, nu, s = work[196:199], work[199:202], work[244:247]
+    c = 0
+    for k in range(3):
+        if valid[k]:
+            t = W0c * (Y[0, c] - yh[c]) ** 2
+            for i in range(1, NS):
+                t += Wi * (Y[i, c] - yh[c]) ** 2
+            s[c] = t + C[C_SQR + k] ** 2
+            c += 1
+    _adapt_observe(aux, valid, nu, s, C)
+
+
+@njit(cache=True, error_model="numpy")
+def _srukf_innovation(x, S, aux, y, valid, mv, v, xdo, m, C, I, work):
     """Steps 6-9 into the work buffer (X, Y, y^, nu, S_y); False when S_y loses definiteness."""
     gamma, W0m, W0c, Wi = C[C_GAMMA], C[C_W0M], C[C_W0C], C[C_WI]
     X = work[0:55].reshape((NS, NX))
@@ -265,8 +308,9 @@ def _srukf_innovation(x, S, y, valid, mv, v, xdo, m, C, I, work):
     c = 0
     for k in range(3):
         if valid[k]:
+            r = C[C_SQR + k] * math.sqrt(_adapt_scale(aux, k, C))  # sqrt(lambda_k R_k)
             for c2 in range(mv):
-                A[2 * NX + c, c2] = C[C_SQR + k] if c2 == c else 0.0
+                A[2 * NX + c, c2] = r if c2 == c else 0.0
             nu[c] = y[k] - yh[c]
             c += 1
     _tria(A, 2 * NX + mv, mv, Sy)
@@ -318,7 +362,7 @@ def _srukf_correct(x, S, mv, C, work):
 
 
 @njit(cache=True, error_model="numpy")
-def _srukf_corner(x, S, y, valid, v, xdo, m, C, I, work):
+def _srukf_corner(x, S, aux, y, valid, v, xdo, m, C, I, work):
     """One SR-UKF step of a corner in place; returns (nis, dof, ok)."""
     if not _srukf_predict(x, S, v, xdo, m, C, I, work):
         return 0.0, 0, False
@@ -328,9 +372,11 @@ def _srukf_corner(x, S, y, valid, v, xdo, m, C, I, work):
             mv += 1
     if mv == 0:
         return 0.0, 0, True
-    if not _srukf_innovation(x, S, y, valid, mv, v, xdo, m, C, I, work):
+    if not _srukf_innovation(x, S, aux, y, valid, mv, v, xdo, m, C, I, work):
         return 0.0, mv, False
     nis, ok = _srukf_correct(x, S, mv, C, work)
+    if ok:
+        _srukf_observe(aux, valid, mv, C, work)
     return nis, mv, ok
 
 
@@ -511,8 +557,9 @@ def _ekf_predict(x, P, aux, y, valid, v, xdo, m, C, I, work):
 
 
 @njit(cache=True, error_model="numpy")
-def _ekf_linearise(x, u, y, valid, v, xdo, m, C, work):
-    """Step 4: H, nu and diag R of the valid rows into the work buffer; returns their number."""
+def _ekf_linearise(x, u, aux, y, valid, v, xdo, m, C, work):
+    """Step 4: H, nu and diag lambda R of the valid rows into the work buffer; returns their
+    number."""
     w = work[0:300].reshape((12, NX, NX))
     T, Hm = w[9], w[10, 0:3]
     f, nu, b = work[300:305], work[305:308], work[308:311]
@@ -531,7 +578,7 @@ def _ekf_linearise(x, u, y, valid, v, xdo, m, C, work):
                 Hm[mv, 0] = i_wb - m[P_IB] * e
                 Hm[mv, 2] = -i_wb + m[P_IB] * e
                 nu[mv] = y[k] - i_wb * e
-            b[mv] = C[C_SQR + k] ** 2
+            b[mv] = C[C_SQR + k] ** 2 * _adapt_scale(aux, k, C)
             mv += 1
     return mv
 
@@ -544,13 +591,16 @@ def _ekf_correct(x, P, mv, work):
     f, nu, b = work[300:305], work[305:308], work[308:311]
     Sm, L = work[311:320].reshape((3, 3)), work[320:329].reshape((3, 3))
     HP, K = work[329:344].reshape((3, NX)), work[344:359].reshape((NX, 3))
-    _matmul(Hm, P, HP, mv, NX, NX)  # S = H P H' + R
+    hph = work[359:362]
+    _matmul(Hm, P, HP, mv, NX, NX)  # S = H P H' + lambda R
     for a in range(mv):
         for c in range(mv):
             t = 0.0
             for k in range(NX):
                 t += HP[a, k] * Hm[c, k]
             Sm[a, c] = t + (b[a] if a == c else 0.0)
+            if a == c:
+                hph[a] = t
     if not _chol(Sm, mv, L):
         return 0.0, False
     for j in range(NX):  # 5. K = P H' S^-1
@@ -604,10 +654,18 @@ def _matmul(A, B, out, n, k, p):
 def _ekf_corner(x, P, aux, y, valid, v, xdo, m, C, I, work):
     """One EKF step of a corner in place; returns (nis, dof, ok)."""
     u = _ekf_predict(x, P, aux, y, valid, v, xdo, m, C, I, work)
-    mv = _ekf_linearise(x, u, y, valid, v, xdo, m, C, work)
+    mv = _ekf_linearise(x, u, aux, y, valid, v, xdo, m, C, work)
     if mv == 0:
         return 0.0, 0, True
     nis, ok = _ekf_correct(x, P, mv, work)
+    if ok:  # 9. s_k = (H P H')_kk + R_k into the adaptive means
+        hph, nu, s = work[359:362], work[305:308], work[362:365]
+        c = 0
+        for k in range(3):
+            if valid[k]:
+                s[c] = hph[c] + C[C_SQR + k] ** 2
+                c += 1
+        _adapt_observe(aux, valid, nu, s, C)
     return nis, mv, ok
 
 
@@ -631,8 +689,8 @@ def bank_step(ekf, x, S, aux, H, y, valid, v, xdo, M, C, I, work,
                 ok = (ok and _bounded(x[c]) and math.isfinite(nis) and _chol(S[c], NX, Lp)
                       and _bounded(Lp))
             else:
-                nis, dof, ok = _srukf_corner(x[c], S[c], y[c], valid[c], v, xdo[c], M[c], C, I,
-                                             work)
+                nis, dof, ok = _srukf_corner(x[c], S[c], aux[c], y[c], valid[c], v, xdo[c], M[c],
+                                             C, I, work)
                 ok = ok and _bounded(x[c]) and _bounded(S[c]) and math.isfinite(nis)
                 for j in range(NX):
                     ok = ok and S[c, j, j] > 0.0
@@ -660,7 +718,8 @@ def bank_step(ekf, x, S, aux, H, y, valid, v, xdo, M, C, I, work,
 
 @njit(cache=True, error_model="numpy")
 def _reset_corner(ekf, x, S, aux, C):
-    """The safe state: x = 0, S_x = sqrt(P_ini) (or P = P_ini), no damper history."""
+    """The safe state: x = 0, S_x = sqrt(P_ini) (or P = P_ini), no damper history, adaptive R
+    means cleared (lambda = 1)."""
     for i in range(NX):
         x[i] = 0.0
         for j in range(NX):

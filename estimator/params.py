@@ -169,6 +169,13 @@ class EstimatorConfig:
     nis_gate_probability: float = 0.9999
     nis_reset_steps: int = 50
     integration_substeps: int = 1
+    # innovation-based adaptive measurement noise (estimator/adaptive.py, README "Estimator"):
+    # R_k is scaled by lambda_k = clip(<nu_k^2> / (threshold <s_k>), 1, adaptive_r_max), the
+    # means <.> smoothed with time constant adaptive_r_tau; adaptive_r_max = 1 is the plain filter
+    adaptive_r_max: float = 100.0
+    adaptive_r_threshold: float = 5.0
+    adaptive_r_tau: float = 0.1
+    adaptive_r_channels: tuple[bool, ...] = (False, False, True)  # [acc_b, acc_w, z_d]
 
     def __post_init__(self) -> None:
         if self.kind not in ESTIMATOR_KINDS:
@@ -198,6 +205,15 @@ class EstimatorConfig:
             raise ConfigError('key "nis_reset_steps" must be >= 1', "nis_reset_steps")
         if self.integration_substeps < 1:
             raise ConfigError('key "integration_substeps" must be >= 1', "integration_substeps")
+        for name in ("adaptive_r_max", "adaptive_r_threshold"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 1.0):
+                raise ConfigError(f'key "{name}" must be a number >= 1, not {value!r}', name)
+        _positive(self, "adaptive_r_tau")
+        if len(self.adaptive_r_channels) != 3 or not all(
+                isinstance(b, bool) for b in self.adaptive_r_channels):
+            raise ConfigError('key "adaptive_r_channels" must be 3 booleans [acc_b, acc_w, z_d]',
+                              "adaptive_r_channels")
 
 
 def field_names(cls: type) -> tuple[str, ...]:

@@ -20,6 +20,7 @@ import math
 
 import numpy as np
 
+from estimator.adaptive import NoiseAdapter
 from estimator.model import PredictionModel, rk4
 from estimator.params import EstimatorConfig
 from estimator.sigma_points import (
@@ -45,7 +46,7 @@ class SRUKF:
         with ``config.integration_substeps`` sub-steps per ``config.sample_time``.
     config : EstimatorConfig
         Q = diag(process_noise^2), R = diag(measurement_noise^2), P_ini = factor * Q,
-        sigma-point parameters alpha, beta, kappa.
+        sigma-point parameters alpha, beta, kappa; the adaptive R (``adaptive_r_*``).
     redraw : bool
         Redraw the sigma points from (x^-, S_x^-) after the time update (default), as filterpy
         2.0 does; the measurement sigma points then carry the process noise Q. ``False`` keeps the
@@ -71,12 +72,19 @@ class SRUKF:
         6. X_i     = sigma points of (x^-, S_x^-)   (redraw; else X_i^-)
         7. Y_i     = h(X_i)[valid]                                  (eq. 11)
         8. y^      = sum_i Wm_i Y_i
-        9. S_y     = cholupdate(qr([sqrt(W1c) (Y_1:2n - y^), sqrt(R)]), Y_0 - y^, W0c)
+        9. S_y     = cholupdate(qr([sqrt(W1c) (Y_1:2n - y^), sqrt(Lambda R)]), Y_0 - y^, W0c)
        10. P_xy    = sum_i Wc_i (X_i - x^-)(Y_i - y^)^T
        11. K       = (P_xy / S_y^T) / S_y                            (two triangular solves)
        12. x       = x^- + K (y - y^)
        13. S_x     = cholupdate(S_x^-, K S_y, -1)                    (m rank-1 downdates)
        14. NIS     = |S_y^-1 (y - y^)|^2
+       15. <nu^2>, <s> <- smoothed nu_k^2, s_k = sum_i Wc_i (Y_ik - y^_k)^2 + R_k
+
+    Lambda = diag(lambda_k) is the innovation-based adaptive measurement noise of
+    :mod:`estimator.adaptive` (Mehra 1972, Sage & Husa 1969): lambda_k = clip(<nu_k^2> /
+    (kappa <s_k>), 1, lambda_max) from the means before this update; it de-weights a channel
+    whose innovations have long been far larger than predicted (model mismatch: a rolling
+    body). ``adaptive_r_max = 1`` gives Lambda = I, the plain SR-UKF.
     """
 
     def __init__(self, model: PredictionModel, config: EstimatorConfig,
@@ -89,6 +97,7 @@ class SRUKF:
         self.sqrt_Q = np.diag(np.asarray(config.process_noise, dtype=float))
         self.sqrt_R = np.asarray(config.measurement_noise, dtype=float)
         self.S_ini = initial_factor(config)
+        self.adapter = NoiseAdapter(config)
         self.reset()
 
     def reset(self) -> None:
@@ -98,6 +107,7 @@ class SRUKF:
         self.nis = 0.0
         self.dof = 0
         self.ok = True
+        self.adapter.reset()
         self._X: Array | None = None
 
     @property
@@ -137,7 +147,9 @@ class SRUKF:
         Y = self.model.measurements(X, v, xd_o)[:, idx]  # 7. Y = h(X)
         y_hat = w.Wm @ Y  # 8.
         DY = Y - y_hat
-        S_y = tria(np.vstack((math.sqrt(w.Wc[1]) * DY[1:], np.diag(self.sqrt_R[idx]))))  # 9.
+        lam = self.adapter.scale(idx)  # 9. with sqrt(lambda R) (estimator.adaptive)
+        S_y = tria(np.vstack((math.sqrt(w.Wc[1]) * DY[1:],
+                              np.diag(self.sqrt_R[idx] * np.sqrt(lam)))))
         S_y, ok = weighted_update(S_y, DY[0], w.Wc[0])
         if not ok:
             self.ok = False
@@ -156,6 +168,7 @@ class SRUKF:
         self.S_x = S
         e = solve_lower(S_y, nu)  # 14.
         self.nis = float(e @ e)
+        self.adapter.observe(idx, nu, w.Wc @ DY**2 + self.sqrt_R[idx] ** 2)  # 15.
         self._X = None
         return self.nis
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
+from estimator.adaptive import NoiseAdapter
 from estimator.model import PredictionModel, rk4
 from estimator.params import EstimatorConfig
 from estimator.quarter_car import N_X, Array
@@ -61,9 +62,9 @@ class ModelEKF:
            Phi     = (X^-_j+ - X^-_j-) / 2 h_j                          (Jacobian of the step)
         3. P^-     = Phi P Phi^T + Q
         4. Y       = h([x^-, x^- +- h_j e_j]);  H = dh/dx [valid]       (eq. 11)
-        5. S       = H P^- H^T + R,  K = P^- H^T S^-1                    (Cholesky solve)
+        5. S       = H P^- H^T + Lambda R,  K = P^- H^T S^-1             (Cholesky solve)
         6. x       = x^- + K (y - h(x^-))
-        7. P       = (I - K H) P^- (I - K H)^T + K R K^T                 (Joseph form)
+        7. P       = (I - K H) P^- (I - K H)^T + K Lambda R K^T          (Joseph form)
         8. NIS     = nu^T S^-1 nu
     """
 
@@ -73,12 +74,14 @@ class ModelEKF:
         self.Q = np.diag(np.asarray(config.process_noise, dtype=float) ** 2)
         self.R = np.diag(np.asarray(config.measurement_noise, dtype=float) ** 2)
         self.P_ini = initial_factor(config) ** 2
+        self.adapter = NoiseAdapter(config)  # adaptive R, as in estimator.ekf.EKF
         self.reset()
 
     def reset(self) -> None:
         """The safe state: x = 0, P = P_ini."""
         self.x = np.zeros(N_X)
         self.P = self.P_ini.copy()
+        self.adapter.reset()
         self.nis = 0.0
         self.dof = 0
         self.ok = True
@@ -109,8 +112,9 @@ class ModelEKF:
         X, h = _stack(self.x)
         y_hat, H = _central(self.model.measurements(X, v, xd_o), h)  # 4.
         H, y_hat = H[idx], y_hat[idx]
-        R = self.R[np.ix_(idx, idx)]
-        S = H @ self.P @ H.T + R  # 5.
+        R = self.R[np.ix_(idx, idx)] * self.adapter.scale(idx)  # Lambda R (estimator.adaptive)
+        HPH = H @ self.P @ H.T
+        S = HPH + R  # 5.
         try:
             c = scipy.linalg.cho_factor(S, lower=True)
         except np.linalg.LinAlgError:
@@ -122,6 +126,7 @@ class ModelEKF:
         IKH = np.eye(N_X) - K @ H
         self.P = IKH @ self.P @ IKH.T + K @ R @ K.T  # 7. Joseph form
         self.nis = float(nu @ scipy.linalg.cho_solve(c, nu))  # 8.
+        self.adapter.observe(idx, nu, np.diagonal(HPH) + np.diagonal(self.R)[idx])
         return self.nis
 
     def step(self, y: Array, valid: Array, v: float, xd_o: float = 0.0) -> float:

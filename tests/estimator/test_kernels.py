@@ -29,6 +29,14 @@ def random_state(rng):
     return x, S
 
 
+def random_adaptive_means(rng):
+    """(4, 6) adaptive-R means <nu^2>, <s> (estimator.adaptive): lambda from 1 (ratio below the
+    threshold) to ~ 1e3, and some channels fresh (<s> = 0, lambda = 1)."""
+    ps = MEAS_STD**2 * rng.uniform(0.5, 3.0, size=(4, 3)) * (rng.random((4, 3)) < 0.85)
+    pn = ps * EstimatorConfig().adaptive_r_threshold * 10.0 ** rng.uniform(-1.0, 3.0, (4, 3))
+    return np.hstack([pn, ps])
+
+
 def set_state(banks, x, S, aux):
     ref, fast = banks
     for c, f in enumerate(ref._filters):
@@ -38,6 +46,7 @@ def set_state(banks, x, S, aux):
             f.damper.z_last, f.damper.age, f.damper.rate = aux[c][0], int(aux[c][1]), aux[c][2]
         else:
             f.S_x = S[c].copy()
+        f.adapter.pn[:], f.adapter.ps[:] = aux[c, 3:6], aux[c, 6:9]
     fast._compiled.x[:] = x
     fast._compiled.S[:] = S @ S.transpose(0, 2, 1) if fast.kind == "ekf" else S
     fast._compiled.aux[:] = aux
@@ -90,7 +99,8 @@ def assert_close(a, b, prior, pred, tol=1e-12):
                                         ("ekf", 2)], ids=lambda p: f"{p[0]}-substeps{p[1]}")
 def banks(request, compiled_kernels):
     kind, substeps = request.param
-    cfg = EstimatorConfig(kind=kind, sigma_alpha=0.6, integration_substeps=substeps)
+    cfg = EstimatorConfig(kind=kind, sigma_alpha=0.6, integration_substeps=substeps,
+                          adaptive_r_channels=(True, True, True))  # every channel adapted
     return (EstimatorBank(cfg, CORNERS, backend="numpy"),
             EstimatorBank(cfg, CORNERS, backend="numba"))
 
@@ -101,7 +111,7 @@ def test_compiled_step_equals_numpy(banks, seed, speed):
     rng = np.random.default_rng(seed)
     x, S = random_state(rng)
     aux = np.column_stack([rng.normal(scale=0.01, size=4), rng.integers(0, 3, size=4),
-                           rng.normal(scale=0.2, size=4)]).astype(float)
+                           rng.normal(scale=0.2, size=4), random_adaptive_means(rng)]).astype(float)
     set_state(banks, x, S, aux)
     valid = rng.random((4, 3)) < 0.7
     xo = rng.normal(scale=0.3, size=4)

@@ -136,7 +136,7 @@ def linear_model_matrices(p, v, dt):
 
 def test_srukf_on_linear_model_equals_kalman_filter(corner_run):
     _, Y, _, R = corner_run
-    cfg = EstimatorConfig(sigma_alpha=0.5)
+    cfg = EstimatorConfig(sigma_alpha=0.5, adaptive_r_max=1.0)  # the plain filter: fixed R
     Phi, G, Cm, Dm = linear_model_matrices(P_LIN, 20.0, cfg.sample_time)
     kf = KalmanFilter(dim_x=5, dim_z=3, dim_u=1)
     kf.F, kf.B, kf.H = Phi, G[:, None], Cm
