@@ -89,6 +89,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                              "cycles_answered_share": round(rig["answered_share"], 5),
                              "missed_cycles": rig["missed_cycles"],
                              "missed_sends": rig["missed_sends"],
+                             "gateway_overruns": rig["gateway_overruns"],
+                             "late_answers": rig["late_answers"],
                              "round_trip_us": rig["response_us"], "r2": rig["r2"]},
     }
     got = {"p99_us": lat.get("p99", 0.0), "max_us": lat.get("max", 0.0),

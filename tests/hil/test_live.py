@@ -95,7 +95,10 @@ def test_rig_20s_answers_every_cycle_and_zenoh_streams(lab):
             break
     assert res["cycles_sent"] == int(DURATION / 0.004) + 1
     assert res["missed_cycles"] == 0, {k: res[k] for k in (
-        "missed_sends", "late_answers", "send_late_us", "response_us")}
+        "missed_sends", "gateway_overruns", "send_late_us", "gateway_latency_us")}
+    # the round trip through the lab's pure-Python broker stalls now and then (a few ms, a few
+    # cycles in 5000 on this VM, alone); a slow service would make most answers late
+    assert res["late_answers"] <= 0.01 * res["cycles_sent"], res["response_us"]
     assert res["answered_share"] >= 0.999
     assert res["estimates_received"] >= 4 * 0.999 * res["cycles_sent"]
     assert res["invalid_after_convergence"] == 0
