@@ -52,7 +52,45 @@ class DamperInput:
         return float(qc.damper_map(-self.rate, self.params))
 
 
-class EKF:
+class LinearisedUpdate:
+    """The measurement update shared by the EKFs (:class:`EKF` here, ``ModelEKF`` on an FMU):
+    steps 4-9 of :class:`EKF` from the linearisation H and the innovation nu of the valid rows.
+    Needs ``x``, ``P``, ``R``, ``adapter``, ``nis``, ``ok``."""
+
+    x: Array
+    P: Array
+    R: Array
+    adapter: NoiseAdapter
+    nis: float
+    ok: bool
+
+    @property
+    def S_x(self) -> Array:
+        """Lower Cholesky factor of P (NaN when P is not positive definite)."""
+        try:
+            return np.linalg.cholesky(self.P)
+        except np.linalg.LinAlgError:
+            return np.full((N_X, N_X), np.nan)
+
+    def _correct(self, idx: np.ndarray, H: Array, nu: Array) -> float:
+        R = self.R[np.ix_(idx, idx)] * self.adapter.scale(idx)  # Lambda R (estimator.adaptive)
+        HPH = H @ self.P @ H.T
+        try:
+            L = np.linalg.cholesky(HPH + R)  # S = H P H' + Lambda R
+        except np.linalg.LinAlgError:
+            self.ok = False
+            return 0.0
+        K = solve_lower_t(L, solve_lower(L, H @ self.P)).T  # K = P H' S^-1
+        self.x = self.x + K @ nu
+        IKH = np.eye(N_X) - K @ H
+        self.P = IKH @ self.P @ IKH.T + K @ R @ K.T  # Joseph form
+        e = solve_lower(L, nu)
+        self.nis = float(e @ e)  # nu' S^-1 nu
+        self.adapter.observe(idx, nu, np.diagonal(HPH) + np.diagonal(self.R)[idx])  # 9.
+        return self.nis
+
+
+class EKF(LinearisedUpdate):
     """EKF for one corner with the damper as a fictitious input.
 
     Parameters
@@ -106,14 +144,6 @@ class EKF:
         self.dof = 0
         self.ok = True
 
-    @property
-    def S_x(self) -> Array:
-        """Lower Cholesky factor of P (NaN when P is not positive definite)."""
-        try:
-            return np.linalg.cholesky(self.P)
-        except np.linalg.LinAlgError:
-            return np.full((N_X, N_X), np.nan)
-
     def predict(self, v: float, xd_o: float = 0.0) -> None:
         """Steps 2-3, with the input ``self.u`` of this sample."""
         self.x, Phi = rk4_with_jacobian(self.x, self.u, v, xd_o, self.params,
@@ -129,22 +159,7 @@ class EKF:
             return 0.0
         H = jac_h(self.x, self.u, v, self.params)[idx]
         nu = np.asarray(y, dtype=float)[idx] - h_ekf(self.x, self.u, v, xd_o, self.params)[idx]
-        R = self.R[np.ix_(idx, idx)] * self.adapter.scale(idx)  # Lambda R (estimator.adaptive)
-        HPH = H @ self.P @ H.T
-        S = HPH + R
-        try:
-            L = np.linalg.cholesky(S)
-        except np.linalg.LinAlgError:
-            self.ok = False
-            return 0.0
-        K = solve_lower_t(L, solve_lower(L, H @ self.P)).T  # K = P H' S^-1
-        self.x = self.x + K @ nu
-        IKH = np.eye(N_X) - K @ H
-        self.P = IKH @ self.P @ IKH.T + K @ R @ K.T  # Joseph form
-        e = solve_lower(L, nu)
-        self.nis = float(e @ e)  # nu' S^-1 nu
-        self.adapter.observe(idx, nu, np.diagonal(HPH) + np.diagonal(self.R)[idx])  # 9.
-        return self.nis
+        return self._correct(idx, H, nu)
 
     def step(self, y: Array, valid: Array, v: float, xd_o: float = 0.0) -> float:
         """Fictitious input from z_d, predict, update; returns the NIS."""
@@ -153,4 +168,4 @@ class EKF:
         return self.update(y, valid, v, xd_o)
 
 
-__all__ = ["EKF", "DamperInput"]
+__all__ = ["EKF", "DamperInput", "LinearisedUpdate"]

@@ -15,9 +15,9 @@ The paper, sections 4.1 (model), 4.2 (EKF); D. Simon, "Optimal State Estimation"
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
 
 from estimator.adaptive import NoiseAdapter
+from estimator.ekf import LinearisedUpdate
 from estimator.model import PredictionModel, rk4
 from estimator.params import EstimatorConfig
 from estimator.quarter_car import N_X, Array
@@ -40,7 +40,7 @@ def _central(F: Array, h: Array) -> tuple[Array, Array]:
     return F[0], ((F[1:n + 1] - F[n + 1:]) / (2.0 * h[:, None])).T
 
 
-class ModelEKF:
+class ModelEKF(LinearisedUpdate):
     """EKF of one corner on any prediction model (e.g. an FMU).
 
     Parameters
@@ -86,14 +86,6 @@ class ModelEKF:
         self.dof = 0
         self.ok = True
 
-    @property
-    def S_x(self) -> Array:
-        """Lower Cholesky factor of P (NaN when P is not positive definite)."""
-        try:
-            return np.linalg.cholesky(self.P)
-        except np.linalg.LinAlgError:
-            return np.full((N_X, N_X), np.nan)
-
     def predict(self, v: float, xd_o: float = 0.0) -> None:
         """Steps 1-3."""
         X, h = _stack(self.x)  # 1.
@@ -111,23 +103,8 @@ class ModelEKF:
             return 0.0
         X, h = _stack(self.x)
         y_hat, H = _central(self.model.measurements(X, v, xd_o), h)  # 4.
-        H, y_hat = H[idx], y_hat[idx]
-        R = self.R[np.ix_(idx, idx)] * self.adapter.scale(idx)  # Lambda R (estimator.adaptive)
-        HPH = H @ self.P @ H.T
-        S = HPH + R  # 5.
-        try:
-            c = scipy.linalg.cho_factor(S, lower=True)
-        except np.linalg.LinAlgError:
-            self.ok = False
-            return 0.0
-        K = scipy.linalg.cho_solve(c, H @ self.P).T  # K = P H' S^-1
-        nu = np.asarray(y, dtype=float)[idx] - y_hat
-        self.x = self.x + K @ nu  # 6.
-        IKH = np.eye(N_X) - K @ H
-        self.P = IKH @ self.P @ IKH.T + K @ R @ K.T  # 7. Joseph form
-        self.nis = float(nu @ scipy.linalg.cho_solve(c, nu))  # 8.
-        self.adapter.observe(idx, nu, np.diagonal(HPH) + np.diagonal(self.R)[idx])
-        return self.nis
+        nu = np.asarray(y, dtype=float)[idx] - y_hat[idx]
+        return self._correct(idx, H[idx], nu)  # 5.-9. as the EKF
 
     def step(self, y: Array, valid: Array, v: float, xd_o: float = 0.0) -> float:
         """predict then update; returns the NIS."""
