@@ -72,6 +72,22 @@ class LinearisedUpdate:
         except np.linalg.LinAlgError:
             return np.full((N_X, N_X), np.nan)
 
+    dof: int
+
+    def _linearise(self, v: float, xd_o: float) -> tuple[Array, Array]:
+        """(H (3, 5), h(x^-) (3,)) of all three measurements at the prior."""
+        raise NotImplementedError
+
+    def update(self, y: Array, valid: Array, v: float, xd_o: float = 0.0) -> float:
+        """Steps 4-9 on the valid measurements; returns the NIS (0 when nothing valid)."""
+        idx = np.flatnonzero(valid)
+        self.dof = idx.size
+        self.nis = 0.0
+        if idx.size == 0:
+            return 0.0
+        H, y_hat = self._linearise(v, xd_o)
+        return self._correct(idx, H[idx], np.asarray(y, dtype=float)[idx] - y_hat[idx])
+
     def _correct(self, idx: np.ndarray, H: Array, nu: Array) -> float:
         R = self.R[np.ix_(idx, idx)] * self.adapter.scale(idx)  # Lambda R (estimator.adaptive)
         HPH = H @ self.P @ H.T
@@ -150,16 +166,10 @@ class EKF(LinearisedUpdate):
                                         self.config.sample_time, self.config.integration_substeps)
         self.P = Phi @ self.P @ Phi.T + self.Q  # P = Phi P Phi' + Q
 
-    def update(self, y: Array, valid: Array, v: float, xd_o: float = 0.0) -> float:
-        """Steps 4-8; returns the NIS (0 when nothing valid)."""
-        idx = np.flatnonzero(valid)
-        self.dof = idx.size
-        self.nis = 0.0
-        if idx.size == 0:
-            return 0.0
-        H = jac_h(self.x, self.u, v, self.params)[idx]
-        nu = np.asarray(y, dtype=float)[idx] - h_ekf(self.x, self.u, v, xd_o, self.params)[idx]
-        return self._correct(idx, H, nu)
+    def _linearise(self, v: float, xd_o: float) -> tuple[Array, Array]:
+        """Step 4: H = dh/dx and h at x^- (analytic)."""
+        return (jac_h(self.x, self.u, v, self.params),
+                h_ekf(self.x, self.u, v, xd_o, self.params))
 
     def step(self, y: Array, valid: Array, v: float, xd_o: float = 0.0) -> float:
         """Fictitious input from z_d, predict, update; returns the NIS."""

@@ -94,17 +94,11 @@ class ModelEKF(LinearisedUpdate):
         self.x, Phi = _central(X, h)
         self.P = Phi @ self.P @ Phi.T + self.Q  # 3. P = Phi P Phi' + Q
 
-    def update(self, y: Array, valid: Array, v: float, xd_o: float = 0.0) -> float:
-        """Steps 4-8; returns the NIS (0 when nothing valid)."""
-        idx = np.flatnonzero(valid)
-        self.dof = idx.size
-        self.nis = 0.0
-        if idx.size == 0:
-            return 0.0
+    def _linearise(self, v: float, xd_o: float) -> tuple[Array, Array]:
+        """Step 4: H by central differences of the model's measurements, and h(x^-)."""
         X, h = _stack(self.x)
-        y_hat, H = _central(self.model.measurements(X, v, xd_o), h)  # 4.
-        nu = np.asarray(y, dtype=float)[idx] - y_hat[idx]
-        return self._correct(idx, H[idx], nu)  # 5.-9. as the EKF
+        y_hat, H = _central(self.model.measurements(X, v, xd_o), h)
+        return H, y_hat
 
     def step(self, y: Array, valid: Array, v: float, xd_o: float = 0.0) -> float:
         """predict then update; returns the NIS."""
