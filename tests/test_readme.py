@@ -1,0 +1,28 @@
+"""The README's configuration reference lists every key of every table (DESIGN.md section 4:
+every key has a documented default)."""
+
+import dataclasses
+import re
+from pathlib import Path
+
+from estimator.params import EstimatorConfig, Geometry, VehicleParams
+from vdyn.config import DEFAULT_CAN, ChecksConfig, GatewayConfig, SensorConfig, ZenohConfig
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+TABLES = {"estimator": EstimatorConfig, "vehicle": VehicleParams, "vehicle.geometry": Geometry,
+          "zenoh": ZenohConfig, "gateway": GatewayConfig, "checks": ChecksConfig,
+          "sensors": SensorConfig}
+
+
+def _documented() -> set[tuple[str, str]]:
+    rows = re.findall(r"^\| `\[([\w.]+)\]` \| `(\w+)` \|", README.read_text(encoding="utf-8"),
+                      flags=re.M)
+    return set(rows)
+
+
+def test_every_config_key_is_in_the_readme_reference():
+    documented = _documented()
+    expected = {("can", k) for k in DEFAULT_CAN}
+    expected |= {(t, f.name) for t, cls in TABLES.items() for f in dataclasses.fields(cls)}
+    assert expected - documented == set(), "README 'Reference' lacks these keys"
+    assert documented - expected == set(), "README 'Reference' lists keys that do not exist"
