@@ -14,10 +14,24 @@ TABLES = {"estimator": EstimatorConfig, "vehicle": VehicleParams, "vehicle.geome
           "sensors": SensorConfig}
 
 
+def _rows() -> dict[tuple[str, str], str]:
+    rows = re.findall(r"^\| `\[([\w.]+)\]` \| `(\w+)` \| `(.*)` \|$",
+                      README.read_text(encoding="utf-8"), flags=re.M)
+    return {(t, k): v for t, k, v in rows}
+
+
 def _documented() -> set[tuple[str, str]]:
-    rows = re.findall(r"^\| `\[([\w.]+)\]` \| `(\w+)` \|", README.read_text(encoding="utf-8"),
-                      flags=re.M)
-    return set(rows)
+    return set(_rows())
+
+
+def _toml(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return f'"{v}"'
+    if isinstance(v, tuple):
+        return "[" + ", ".join(_toml(x) for x in v) + "]"
+    return repr(v)
 
 
 def test_every_config_key_is_in_the_readme_reference():
@@ -26,3 +40,11 @@ def test_every_config_key_is_in_the_readme_reference():
     expected |= {(t, f.name) for t, cls in TABLES.items() for f in dataclasses.fields(cls)}
     assert expected - documented == set(), "README 'Reference' lacks these keys"
     assert documented - expected == set(), "README 'Reference' lists keys that do not exist"
+
+
+def test_the_readme_reference_gives_the_actual_defaults():
+    rows = _rows()
+    for table, cls in TABLES.items():
+        default = cls()
+        for f in dataclasses.fields(cls):
+            assert rows[(table, f.name)] == _toml(getattr(default, f.name)), (table, f.name)
