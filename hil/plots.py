@@ -53,13 +53,8 @@ def _fig6(path: Path, keep: dict) -> Path:
         ax.plot(t[sel], xo3[key][sel, CORNER], "C0", lw=0.8, label="SR-UKF_xo setup 3")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-    axes[0].set_title("Obstacle crossing (bump, pothole, curb up, curb down), front left")
-    axes[0].legend(loc="upper right")
-    axes[-1].set_xlabel("t / s")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _finish(fig, axes, "Obstacle crossing (bump, pothole, curb up, curb down), front left",
+                   path)
 
 
 def _road(path: Path, keep: dict) -> Path:
@@ -72,7 +67,12 @@ def _road(path: Path, keep: dict) -> Path:
         ax.plot(t[sel], est[key][sel, CORNER], "C0", lw=0.8, label="SR-UKF_opt")
         ax.set_ylabel(key)
         ax.grid(alpha=0.3)
-    axes[0].set_title(f"Stochastic road {road.scenario.name}, front left")
+    return _finish(fig, axes, f"Stochastic road {road.scenario.name}, front left", path)
+
+
+def _finish(fig, axes, title: str, path: Path) -> Path:
+    """Title, legend, time axis; save the figure to ``path`` and close it."""
+    axes[0].set_title(title)
     axes[0].legend(loc="upper right")
     axes[-1].set_xlabel("t / s")
     fig.tight_layout()
