@@ -211,6 +211,21 @@ def _bwd_t(L, b, m):
 # --- SR-UKF (srukf.py, steps 1-14) -------------------------------------------------------------
 
 @njit(cache=True, error_model="numpy")
+def _mean_deviations(X, n, W0m, Wi, mean, A):
+    """mean = sum_i W_i^m X_i (first ``n`` columns); A[i] = sqrt(W_i^c) (X_{1+i} - mean), the
+    weighted deviations of sigma points 1..2L that enter the QR (steps 3-4 and 8-9)."""
+    for j in range(n):
+        t = W0m * X[0, j]
+        for i in range(1, NS):
+            t += Wi * X[i, j]
+        mean[j] = t
+    sw = math.sqrt(Wi)
+    for i in range(2 * NX):
+        for j in range(n):
+            A[i, j] = sw * (X[1 + i, j] - mean[j])
+
+
+@njit(cache=True, error_model="numpy")
 def _srukf_predict(x, S, v, xdo, m, C, I, work):
     """Steps 1-5 in place; returns False when the 0th-point downdate fails."""
     gamma, W0m, W0c, Wi = C[C_GAMMA], C[C_W0M], C[C_W0C], C[C_WI]
@@ -221,15 +236,7 @@ def _srukf_predict(x, S, v, xdo, m, C, I, work):
     _sigma(x, S, gamma, X)  # 1.
     for i in range(NS):
         _rk4(X, i, v, xdo, m, C[C_DT], I[I_SUB], rk)  # 2.
-    for j in range(NX):  # 3.
-        t = W0m * X[0, j]
-        for i in range(1, NS):
-            t += Wi * X[i, j]
-        x[j] = t
-    sw = math.sqrt(Wi)
-    for i in range(2 * NX):  # 4.
-        for j in range(NX):
-            A[i, j] = sw * (X[1 + i, j] - x[j])
+    _mean_deviations(X, NX, W0m, Wi, x, A)  # 3.-4.
     for i in range(NX):
         for j in range(NX):
             A[2 * NX + i, j] = C[C_SQQ + i] if i == j else 0.0
@@ -296,15 +303,7 @@ def _srukf_innovation(x, S, aux, y, valid, mv, v, xdo, m, C, I, work):
             if valid[k]:
                 Y[i, c] = Y[i, k]
                 c += 1
-    for c in range(mv):  # 8.
-        t = W0m * Y[0, c]
-        for i in range(1, NS):
-            t += Wi * Y[i, c]
-        yh[c] = t
-    sw = math.sqrt(Wi)
-    for i in range(2 * NX):  # 9.
-        for c in range(mv):
-            A[i, c] = sw * (Y[1 + i, c] - yh[c])
+    _mean_deviations(Y, mv, W0m, Wi, yh, A)  # 8.-9.
     c = 0
     for k in range(3):
         if valid[k]:

@@ -9,6 +9,30 @@ from estimator import quarter_car as qc
 from estimator.params import EstimatorConfig, VehicleParams
 
 
+def _linear_corner(v: float = 15.0) -> tuple[VehicleParams, np.ndarray, np.ndarray]:
+    """A quarter car without the nonlinear parts (i_b = 0, no friction, linear damper) at speed
+    v, and its A (5, 5) and C (3, 5) written out by hand from eq. 6 and 11."""
+    c = 1500.0
+    p = VehicleParams(transmission_slope=0.0, friction_force=0.0, damper_velocity=(-1.0, 1.0),
+                      damper_force=(-c, c))
+    i2 = p.transmission_ratio**2
+    kb, cb, bv = p.spring_stiffness * i2, c * i2, p.road_beta * v
+    A = np.zeros((5, 5))
+    A[0, 1] = A[2, 3] = 1.0
+    A[1] = np.array([-kb, -cb, kb, cb, 0.0]) / p.body_mass
+    A[3] = np.array([kb, cb, -kb - p.tire_stiffness, -cb - p.tire_damping,
+                     p.tire_stiffness - p.tire_damping * bv]) / p.wheel_mass
+    A[4, 4] = -bv
+    C = np.vstack((A[1], A[3], [p.transmission_ratio, 0.0, -p.transmission_ratio, 0.0, 0.0]))
+    return p, A, C
+
+
+@pytest.fixture(scope="session")
+def linear_corner():
+    """``linear_corner(v) -> (params, A, C)``: the linear corner (oracle of the KF tests)."""
+    return _linear_corner
+
+
 def simulate_corner(n: int, p: VehicleParams, seed: int = 0, v: float = 20.0,
                     sensor_std=(0.3, 0.2, 1e-4), dt: float = 0.004, substeps: int = 8):
     """The quarter car itself driven by a random road (a first-order filtered white road

@@ -172,23 +172,12 @@ def test_compiled_means_equal_numpy_and_reset_clears_them(kind, compiled_kernels
     assert np.all(rb._filters[0].adapter.pn == 0) and np.all(rb._filters[0].adapter.ps == 0)
 
 
-def test_model_ekf_equals_the_kalman_filter_with_the_r_schedule():
+def test_model_ekf_equals_the_kalman_filter_with_the_r_schedule(linear_corner):
     """ModelEKF (the FMU path's EKF) on a linear corner: the hand-written KF of eq. 6/11 with
     lambda recomputed from its own innovations (s_k = (C P C^T)_kk + R_k)."""
     from estimator.fmu.ekf import ModelEKF
 
-    c = 1500.0
-    p = VehicleParams(transmission_slope=0.0, friction_force=0.0, damper_velocity=(-1.0, 1.0),
-                      damper_force=(-c, c))
-    i2 = p.transmission_ratio**2
-    kb, cb, bv = p.spring_stiffness * i2, c * i2, p.road_beta * V
-    A = np.zeros((5, 5))
-    A[0, 1] = A[2, 3] = 1.0
-    A[1] = np.array([-kb, -cb, kb, cb, 0.0]) / p.body_mass
-    A[3] = np.array([kb, cb, -kb - p.tire_stiffness, -cb - p.tire_damping,
-                     p.tire_stiffness - p.tire_damping * bv]) / p.wheel_mass
-    A[4, 4] = -bv
-    Cm = np.vstack((A[1], A[3], [p.transmission_ratio, 0.0, -p.transmission_ratio, 0.0, 0.0]))
+    p, A, Cm = linear_corner(V)
     hA = DT * A
     Phi = np.eye(5) + hA + hA @ hA / 2 + hA @ hA @ hA / 6 + hA @ hA @ hA @ hA / 24  # RK4
     cfg = EstimatorConfig(kind="ekf", adaptive_r_channels=ALL)

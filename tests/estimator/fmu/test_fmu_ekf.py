@@ -16,25 +16,6 @@ from estimator.params import EstimatorConfig, VehicleParams
 T_S = 0.004
 
 
-def linear_corner() -> tuple[VehicleParams, np.ndarray, np.ndarray]:
-    """A quarter car without the nonlinear parts (i_b = 0, no friction, linear damper) and its
-    A (5, 5) and C (3, 5) written out by hand from eq. 6 and 11."""
-    c = 1500.0
-    p = VehicleParams(transmission_slope=0.0, friction_force=0.0, damper_velocity=(-1.0, 1.0),
-                      damper_force=(-c, c))
-    i2, v = p.transmission_ratio**2, 15.0
-    kb, cb = p.spring_stiffness * i2, c * i2
-    bv = p.road_beta * v
-    A = np.zeros((5, 5))
-    A[0, 1] = A[2, 3] = 1.0
-    A[1] = np.array([-kb, -cb, kb, cb, 0.0]) / p.body_mass
-    A[3] = np.array([kb, cb, -kb - p.tire_stiffness, -cb - p.tire_damping,
-                     p.tire_stiffness - p.tire_damping * bv]) / p.wheel_mass
-    A[4, 4] = -bv
-    C = np.vstack((A[1], A[3], [p.transmission_ratio, 0.0, -p.transmission_ratio, 0.0, 0.0]))
-    return p, A, C
-
-
 def measurements(p: VehicleParams, n: int, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     x, u, ys = np.zeros(5), 0.0, []
@@ -45,8 +26,8 @@ def measurements(p: VehicleParams, n: int, seed: int) -> np.ndarray:
     return np.array(ys)
 
 
-def test_model_ekf_is_the_kalman_filter_on_a_linear_model() -> None:
-    p, A, C = linear_corner()
+def test_model_ekf_is_the_kalman_filter_on_a_linear_model(linear_corner) -> None:
+    p, A, C = linear_corner(15.0)
     cfg = EstimatorConfig(kind="ekf")
     hA = T_S * A
     Phi = np.eye(5) + hA + hA @ hA / 2 + hA @ hA @ hA / 6 + hA @ hA @ hA @ hA / 24  # RK4
