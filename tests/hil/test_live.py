@@ -111,7 +111,9 @@ def test_rig_20s_answers_every_cycle_and_zenoh_streams(lab):
     assert sorted(zen["corners"]) == ["FL", "FR", "RL", "RR"]
     for corner, c in zen["corners"].items():
         assert c["missing_fields"] == 0, corner
-        assert c["count"] / c["span_s"] >= 240, (corner, c["per_second"])
+        # >= 240 messages/s over the 20 s run (the span also holds the stream's first
+        # straggling second while the Zenoh route settles, so count over the run, not the span)
+        assert c["count"] >= 240 * DURATION, (corner, c["count"], c["per_second"])
         assert c["span_s"] >= DURATION - 1.0
     assert zen["alive"][0][0] == "PUT"
 
