@@ -3,8 +3,9 @@
 Starts, as separate processes, ``vdyn broker`` (a virtual CAN bus on 127.0.0.1), ``vdyn gateway``
 on that bus (Zenoh on a free loopback port, sd_notify to a socket of the demo so it waits for
 READY=1: filters compiled and warm, bus open), ``vdyn monitor`` when stdout is a terminal, and
-``vdyn rig`` for the scenario (broker, gateway loop and rig at SCHED_FIFO priority 20 when
-permitted, as the unit runs the service; normal scheduling otherwise). It ends with the rig's R² table and the latency summary of both
+``vdyn rig`` for the scenario (broker and gateway loop at SCHED_FIFO priority 20 when permitted,
+as the unit runs the service, and the rig above them at 30, as a HIL rig's plant preempts;
+normal scheduling otherwise). It ends with the rig's R² table and the latency summary of both
 the rig (from VDYN_STATUS) and the gateway (its own record), and stops every child by PID,
 also on Ctrl-C or an error. Without a terminal (CI) it runs the same, without the monitor.
 
@@ -50,7 +51,9 @@ class Lab:
         self.env["PYTHONUNBUFFERED"] = "1"
         self.zenoh_port = free_port() if zenoh else None
         self.prefix, self.extra = prefix, extra_config
-        self.priority = priority       # SCHED_FIFO for broker, gateway loop, rig when permitted
+        self.priority = priority       # SCHED_FIFO for broker and gateway loop when permitted
+        # the vehicle above the service, as a HIL rig's plant runs: its deadlines preempt
+        self.rig_priority = min(priority + 10, 99) if priority else 0
         self.config: Path | None = None
         self.broker: subprocess.Popen[str] | None = None
         self.gateway: subprocess.Popen[str] | None = None
@@ -160,7 +163,7 @@ class Lab:
 
     def run_rig(self, scenario: str, duration: float, timeout: float = 300.0) -> dict[str, Any]:
         rig = self.start(["rig", scenario, "--config", str(self.config), "--duration",
-                          str(duration), "--priority", str(self.priority), "--json"])
+                          str(duration), "--priority", str(self.rig_priority), "--json"])
         out, _ = rig.communicate(timeout=timeout)
         if rig.returncode != 0:
             raise HilError(f"vdyn rig failed: {self.errors('rig')}")

@@ -63,7 +63,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         bus = can.Bus(**dict(config.can))
         window: list[float] = []
         policy = os.sched_getscheduler(0), os.sched_getparam(0)
-        apply_realtime(priority=lab.priority)        # the vehicle side, as in the rig
+        apply_realtime(priority=lab.rig_priority)    # the vehicle side, as in the rig
         try:
             u0 = lab.gateway_usage()
             rig = drive(bus, sim, config.estimator.sample_time, 1.0, window)
@@ -88,6 +88,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                              "cycles": summary.get("cycles", 0),
                              "cycles_answered_share": round(rig["answered_share"], 5),
                              "missed_cycles": rig["missed_cycles"],
+                             "unanswered": rig["unanswered"],
                              "missed_sends": rig["missed_sends"],
                              "gateway_overruns": rig["gateway_overruns"],
                              "late_answers": rig["late_answers"],

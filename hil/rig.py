@@ -9,16 +9,19 @@ receives the VDYN frames; each is mapped to its cycle by its timestamp (the cycl
 
 At the end: R² (paper eq. 15) per corner and signal against the truth, the share of cycles
 answered by four VDYN frames, the gateway latency percentiles read from ``VDYN_STATUS``
-(``ProcTime``), and the **missed cycles**: 4 ms deadlines missed by the vehicle or by the
-service, i.e. cycles the rig sent more than one period late (``missed_sends``: the 250 Hz
-stimulus was not kept) plus cycles whose gateway latency (last input frame received -> output
-frames handed to the bus, ``VDYN_STATUS.ProcTime``) exceeded one period (``gateway_overruns``).
-The round trip through the bus (``response_us``, ``late_answers``: answers seen by the rig more
-than one period after the cycle was sent) is reported apart: over ``vdyn broker`` it is the
-transport of the lab (pure-Python websockets through a third process), not the service; on
-SocketCAN it is microseconds. ``--json`` prints one object: ``cycles_sent``, ``estimates_received``,
+(``ProcTime``), and the **missed cycles**: the cycles the service missed, i.e. cycles never
+answered by four VDYN frames (``unanswered``) plus cycles whose gateway latency (last input frame
+received -> output frames handed to the bus, ``VDYN_STATUS.ProcTime``) exceeded one period
+(``gateway_overruns``). The rig's own deadline misses (``missed_sends``: cycles it sent more than
+one period late, when the machine stalled the stimulus) say how well the 250 Hz stimulus was kept
+and are reported apart: a real vehicle's sensors do not stall, and the stamps carry the sampling
+instants whatever the send time. So is the round trip through the bus (``response_us``,
+``late_answers``: answers seen by the rig more than one period after the cycle was sent): over
+``vdyn broker`` it is the transport of the lab (pure-Python websockets through a third process),
+not the service; on SocketCAN it is microseconds. ``--json`` prints one object: ``cycles_sent``, ``estimates_received``,
 ``r2`` (means over corners), ``r2_corners``, ``gateway_latency_us`` {p50, p99, max},
-``missed_cycles``, ``missed_sends``, ``late_answers``, ``response_us`` (rig-measured round trip
+``missed_cycles``, ``unanswered``, ``gateway_overruns``, ``missed_sends``, ``late_answers``,
+``response_us`` (rig-measured round trip
 through the bus), ``answered_share``, ``invalid_after_convergence``, ``send_late_us``.
 """
 
@@ -208,21 +211,23 @@ def drive(bus: can.BusABC, sim: Any, dt: float, skip: float,
             "r2": {s: float(np.mean(v)) for s, v in r2s.items()},
             "r2_corners": {s: dict(zip(CORNERS, v, strict=True)) for s, v in r2s.items()},
             "gateway_latency_us": percentiles(est.latency_us),
-            **deadlines(late, response, est.latency_us, dt),
+            **deadlines(late, response, est.answered, est.latency_us, dt),
             "response_us": percentiles(list(response[np.isfinite(response)] * 1e6)),
             "send_late_us": {"p99": float(np.percentile(late, 99) * 1e6),
                              "max": float(late.max() * 1e6)},
             "invalid_after_convergence": int(np.sum(est.status[after] == INVALID))}
 
 
-def deadlines(late: np.ndarray, response: np.ndarray, latency_us: Sequence[float],
-              dt: float) -> dict[str, int]:
-    """The missed cycles (see the module docstring): sends more than a period late plus gateway
-    latencies over a period; ``late_answers`` (bus round trip over a period) apart."""
-    missed_sends = int(np.sum(late > dt))
+def deadlines(late: np.ndarray, response: np.ndarray, answered: np.ndarray,
+              latency_us: Sequence[float], dt: float) -> dict[str, int]:
+    """The missed cycles (see the module docstring): cycles not ``answered`` by four VDYN
+    frames plus gateway latencies over a period; the rig's late sends and the bus round trips
+    (``response``, s, NaN when no answer came) over a period apart."""
+    unanswered = int(np.sum(~np.asarray(answered, dtype=bool)))
     overruns = int(np.sum(np.asarray(latency_us, dtype=float) > dt * 1e6))
-    return {"missed_cycles": missed_sends + overruns, "missed_sends": missed_sends,
-            "gateway_overruns": overruns, "late_answers": int(np.sum(response > dt))}
+    return {"missed_cycles": unanswered + overruns, "unanswered": unanswered,
+            "gateway_overruns": overruns, "missed_sends": int(np.sum(late > dt)),
+            "late_answers": int(np.sum(response > dt))}
 
 
 def print_report(res: dict[str, Any], out: Any = sys.stdout) -> None:

@@ -2,9 +2,9 @@
 
 Over ``vdyn broker`` on 127.0.0.1, or on SocketCAN ``vcan0`` when ``VDYN_TEST_CAN=socketcan``
 and the interface exists. Every process is stopped by PID at teardown (``hil.demo.Lab``).
-A run in which a 4 ms deadline was missed (by the rig's stimulus or the gateway, when the VM
-stalls every process) is repeated, at most four times; the thresholds are the issue's and are
-asserted on the final run.
+A run in which the service missed a cycle, or the VM stalled the rig's stimulus or the broker for
+more than 1 % of the cycles, is repeated, at most four times; the thresholds are the issue's and
+are asserted on the final run.
 """
 
 from __future__ import annotations
@@ -85,23 +85,28 @@ def _replay_r2(config_path: Path, duration: float) -> dict[str, float]:
     return {s: float(np.mean(v)) for s, v in score(sim.truth, sim.t, est, 1.0).items()}
 
 
+def _stimulus_kept(res: dict) -> bool:
+    """The run measured the service: the rig kept its 250 Hz deadlines and the lab's broker its
+    round trips for all but 1 % of the cycles (this VM stalls every process, the rig included,
+    for 5-50 ms now and then; a bare SCHED_FIFO sleep loop overshoots as much)."""
+    return max(res["missed_sends"], res["late_answers"]) <= 0.01 * res["cycles_sent"]
+
+
 def test_rig_20s_answers_every_cycle_and_zenoh_streams(lab):
-    # again only when a deadline was missed: this VM stalls every process for 5-50 ms now and
-    # then (a bare SCHED_FIFO sleep loop overshoots as much); a gateway that overruns by itself
-    # fails every attempt
+    # again only when the service missed a cycle or the VM stalled the stimulus; a gateway that
+    # overruns or drops cycles by itself fails every attempt
     for attempt in range(5):
         out = lab.workdir / f"zenoh{attempt}.json"
         listener = _listener(lab, out)
         res = lab.run_rig(SCENARIO, DURATION)
         zen = _stop_listener(lab, listener, out)
-        if res["missed_cycles"] == 0:
+        if res["missed_cycles"] == 0 and _stimulus_kept(res):
             break
     assert res["cycles_sent"] == int(DURATION / 0.004) + 1
     assert res["missed_cycles"] == 0, {k: res[k] for k in (
-        "missed_sends", "gateway_overruns", "send_late_us", "gateway_latency_us")}
-    # the round trip through the lab's pure-Python broker stalls now and then (a few ms, a few
-    # cycles in 5000 on this VM, alone); a slow service would make most answers late
-    assert res["late_answers"] <= 0.01 * res["cycles_sent"], res["response_us"]
+        "unanswered", "gateway_overruns", "gateway_latency_us")}
+    assert _stimulus_kept(res), {k: res[k] for k in (
+        "missed_sends", "send_late_us", "late_answers", "response_us")}
     assert res["answered_share"] >= 0.999
     assert res["estimates_received"] >= 4 * 0.999 * res["cycles_sent"]
     assert res["invalid_after_convergence"] == 0
@@ -150,7 +155,7 @@ def test_gateway_survives_broker_restart(lab):
     try:
         assert _answered_after(bus, cycles, 5.0) is not None
     finally:
-        bus.socket.close()
+        bus.shutdown()
     os.kill(lab.broker.pid, signal.SIGKILL)
     lab.broker.wait(5)
     time.sleep(1.0)                                  # the gateway notices and backs off

@@ -76,14 +76,15 @@ def test_score_is_r2_over_answered_cycles_after_skip():
             assert got[s][c] == pytest.approx(r2(truth[s][rows, c], values[s][rows, c]))
 
 
-def test_missed_cycles_are_deadlines_of_the_rig_and_the_gateway():
+def test_missed_cycles_are_the_services_unanswered_cycles_and_overruns():
     from hil.rig import deadlines
 
-    late = np.array([0.0, 0.0041, 0.001, 0.0])            # one send over a period
-    response = np.array([0.001, np.nan, 0.0045, 0.002])   # one answer late through the bus
-    res = deadlines(late, response, [300.0, 4100.0, 3999.0, 4000.5], DT)
-    assert res == {"missed_cycles": 3, "missed_sends": 1, "gateway_overruns": 2,
-                   "late_answers": 1}
+    late = np.array([0.0, 0.0041, 0.001, 0.0, 0.0])            # the rig stalled one send
+    response = np.array([0.001, np.nan, 0.0045, 0.002, 0.001])   # one answer late on the bus
+    answered = np.array([True, False, True, True, False])      # the last: three frames only
+    res = deadlines(late, response, answered, [300.0, 4100.0, 3999.0, 4000.5], DT)
+    assert res == {"missed_cycles": 4, "unanswered": 2, "gateway_overruns": 2,
+                   "missed_sends": 1, "late_answers": 1}
 
 
 def test_percentiles():
