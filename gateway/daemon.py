@@ -184,6 +184,7 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, stream=sys.stderr,
                         format="vdyn gateway: %(levelname)s %(message)s")
     rt.limit_blas_threads()
+    rt.skip_scipy_linalg()                       # before numba starts (see there)
     config = load_config(args.config)
     check_can(dict(config.can))                  # before the (slow) filter compilation
     gateway = Gateway(config)

@@ -34,6 +34,19 @@ def single_thread_env(env: dict[str, str] | None = None) -> dict[str, str]:
     return out
 
 
+def skip_scipy_linalg() -> bool:
+    """Keep scipy.linalg out of this process (True when it was not loaded yet). numba loads
+    scipy.linalg's BLAS/LAPACK bindings when its CPU target starts, for ``np.linalg`` in
+    nopython mode; the kernels (``estimator.kernels``) call none and the service imports no
+    scipy, so the bindings are ~13 MB of RSS for nothing. numba treats the missing module as
+    "no linear algebra" (``numba.np.linalg.ensure_blas`` would raise at compile time if a kernel
+    ever used it, and the tests compile every kernel in such a process)."""
+    if "scipy.linalg" in sys.modules and sys.modules["scipy.linalg"] is not None:
+        return False
+    sys.modules["scipy.linalg"] = None  # type: ignore[assignment]   # import raises ImportError
+    return True
+
+
 def limit_blas_threads() -> bool:
     """One BLAS thread: the env vars (for anything not loaded yet) and, since numpy is already
     imported here, numpy's bundled OpenBLAS through its ``*_set_num_threads*`` symbol.

@@ -18,12 +18,17 @@ from vdyn.errors import VdynError
 GROUP = "vdyn.commands"
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The parser with every command, or with the command ``only`` alone: a command's module
+    is imported only to run it (the service does not carry the tuner's scipy, the plotter's
+    matplotlib or the simulator's kernels: ``vdyn gateway`` starts faster and smaller)."""
     parser = argparse.ArgumentParser(
         prog="vdyn", description="Vertical dynamics estimation per wheel, over CAN and Zenoh.")
     parser.add_argument("--version", action="version", version=f"vdyn {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for ep in sorted(entry_points(group=GROUP), key=lambda e: e.name):
+        if only is not None and ep.name != only:
+            continue
         try:
             register = ep.load()
         except Exception as err:  # a broken plugin must not hide the others
@@ -33,8 +38,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _command(argv: Sequence[str]) -> str | None:
+    """The command named in ``argv`` when it is a known one (the first word that is not an
+    option: the top level has only --help and --version)."""
+    word = next((a for a in argv if not a.startswith("-")), None)
+    names = {ep.name for ep in entry_points(group=GROUP)}
+    return word if word in names else None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(_command(argv))
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()

@@ -93,3 +93,50 @@ def test_blas_limited_to_one_thread():
 def test_proc_usage_of_self():
     u = rt.proc_usage()
     assert u["cpu_s"] > 0 and 10 < u["rss_mb"] <= u["peak_rss_mb"]
+
+
+_WITHOUT_LINALG = """
+import json, sys
+from gateway import rt
+assert rt.skip_scipy_linalg()
+import dataclasses
+from gateway.processor import FrameProcessor
+from hil.simulate import simulate
+from vdyn.config import load_config
+out = {}
+for kind in ("srukf", "srukf_xo", "ekf"):
+    c = load_config(None)
+    c = dataclasses.replace(c, estimator=dataclasses.replace(c.estimator, kind=kind))
+    proc = FrameProcessor(c)
+    proc.warm_up()
+    sim = simulate("bump-left-8", 0.6, c, 3, encode=True)
+    out[kind] = [bytes(f.data).hex() for m in sim.frames for r in proc.process([m], m.timestamp)
+                 for f in r.frames]
+out["linalg"] = [m for m in ("scipy.linalg.cython_blas", "scipy.linalg._fblas")
+                 if sys.modules.get(m) is not None]
+print(json.dumps(out))
+"""
+
+
+def test_service_without_scipy_linalg_gives_the_same_frames():
+    """The gateway keeps scipy.linalg out (rt.skip_scipy_linalg, ~13 MB of RSS): every kind's
+    kernels still compile and give the frames of a process that has it."""
+    import dataclasses
+
+    from gateway.processor import FrameProcessor
+    from hil.simulate import simulate
+    from vdyn.config import load_config
+
+    run = subprocess.run([sys.executable, "-c", _WITHOUT_LINALG], capture_output=True,
+                         text=True, timeout=600, env=rt.single_thread_env())
+    assert run.returncode == 0, run.stderr[-2000:]
+    got = json.loads(run.stdout.strip().splitlines()[-1])
+    assert got.pop("linalg") == []
+    for kind, frames in got.items():
+        c = load_config(None)
+        c = dataclasses.replace(c, estimator=dataclasses.replace(c.estimator, kind=kind))
+        proc = FrameProcessor(c)
+        sim = simulate("bump-left-8", 0.6, c, 3, encode=True)
+        want = [bytes(f.data).hex() for m in sim.frames for r in proc.process([m], m.timestamp)
+                for f in r.frames]
+        assert frames == want and len(want) > 500, kind
