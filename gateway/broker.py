@@ -10,8 +10,8 @@ client, all on one channel, so every client sees every other client's frames. Cl
     preserve_timestamps = true
 
 The broker binds **127.0.0.1 only** (python-can-remote's default is every interface): it is a
-test tool with no authentication and must never be reachable from another machine. It prints its URL on
-the first line of stdout, then serves until SIGTERM/SIGINT.
+test tool with no authentication and must never be reachable from another machine. It prints its
+URL on the first line of stdout, then serves until SIGTERM/SIGINT.
 """
 
 from __future__ import annotations

@@ -18,11 +18,11 @@ and are reported apart: a real vehicle's sensors do not stall, and the stamps ca
 instants whatever the send time. So is the round trip through the bus (``response_us``,
 ``late_answers``: answers seen by the rig more than one period after the cycle was sent): over
 ``vdyn broker`` it is the transport of the lab (pure-Python websockets through a third process),
-not the service; on SocketCAN it is microseconds. ``--json`` prints one object: ``cycles_sent``, ``estimates_received``,
-``r2`` (means over corners), ``r2_corners``, ``gateway_latency_us`` {p50, p99, max},
-``missed_cycles``, ``unanswered``, ``gateway_overruns``, ``missed_sends``, ``late_answers``,
-``response_us`` (rig-measured round trip
-through the bus), ``answered_share``, ``invalid_after_convergence``, ``send_late_us``.
+not the service; on SocketCAN it is microseconds. ``--json`` prints one object:
+``cycles_sent``, ``estimates_received``, ``r2`` (means over corners), ``r2_corners``,
+``gateway_latency_us`` {p50, p99, max}, ``missed_cycles``, ``unanswered``, ``gateway_overruns``,
+``missed_sends``, ``late_answers``, ``response_us`` (rig-measured round trip through the bus),
+``answered_share``, ``invalid_after_convergence``, ``send_late_us``.
 """
 
 from __future__ import annotations
