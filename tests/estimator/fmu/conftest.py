@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pytest
+
+from estimator import quarter_car as qc
+from estimator.params import VehicleParams
 
 from estimator.fmu.benchmark import limit_blas_threads
 from estimator.fmu.build import build_fmu
@@ -26,3 +31,28 @@ def fmu2(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def fmu3(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The FMI 3.0 Model Exchange FMU of ``vdyn fmu build --fmi-version 3``."""
     return build_fmu(tmp_path_factory.mktemp("fmu3") / "quarter_car3.fmu", fmi_version=3)
+
+
+def simulated_road(p: VehicleParams, n: int, seed: int, speed: float = 15.0
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Truth (n, 5), noisy measurements (n, 3) and the obstacle input xd_o (n,) of one corner
+    driving a random road: the quarter car of estimator/quarter_car.py integrated by RK4 with 8
+    sub-steps of the 4 ms sample, xd_o a low-passed random signal (eq. 12), the paper's R."""
+    rng = np.random.default_rng(seed)
+    x, xd_o = np.zeros(5), 0.0
+    truth, ys, obstacle = [], [], []
+    sigma = np.array([0.3, 0.2, 0.001])
+    for _ in range(n):
+        xd_o = 0.9 * xd_o + 0.1 * rng.normal(0.0, 0.5)
+        x = qc.rk4_step(x, speed, xd_o, p, 0.004, substeps=8)
+        truth.append(x)
+        ys.append(qc.measurements(x, speed, xd_o, p) + rng.normal(0.0, sigma))
+        obstacle.append(xd_o)
+    return np.array(truth), np.array(ys), np.array(obstacle)
+
+
+@pytest.fixture(scope="session")
+def corner_road() -> Callable[..., tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """:func:`simulated_road`, for the tests that compare an FMU-backed filter with the native
+    one."""
+    return simulated_road

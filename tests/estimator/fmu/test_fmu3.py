@@ -74,19 +74,16 @@ def test_fmi3_damper_array_from_the_vehicle_table(fmu3: Path) -> None:
         m.close()
 
 
-def test_fmi3_srukf_equals_native_over_1000_steps(fmu3: Path) -> None:
+def test_fmi3_srukf_equals_native_over_1000_steps(fmu3: Path, corner_road) -> None:
     p = VehicleParams()
     cfg = EstimatorConfig(kind="srukf_xo")
-    rng = np.random.default_rng(4)
+    _, ys, obstacle = corner_road(p, 1000, seed=4)
     (m,) = open_models(fmu3, [p])
     try:
         native, fmu = SRUKF(NativeModel(p), cfg), SRUKF(m, cfg)
-        x, u, worst = np.zeros(5), 0.0, 0.0
+        worst = 0.0
         valid = np.ones(3, dtype=bool)
-        for _ in range(1000):
-            u = 0.9 * u + 0.1 * rng.normal(0.0, 0.5)
-            x = qc.rk4_step(x, 15.0, u, p, 0.004, substeps=2)
-            y = qc.measurements(x, 15.0, u, p) + rng.normal(0.0, [0.3, 0.2, 0.001])
+        for y, u in zip(ys, obstacle, strict=True):
             native.step(y, valid, 15.0, u)
             fmu.step(y, valid, 15.0, u)
             worst = max(worst, float(np.max(np.abs(native.x - fmu.x))),

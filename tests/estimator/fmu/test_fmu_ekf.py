@@ -16,17 +16,7 @@ from estimator.params import EstimatorConfig, VehicleParams
 T_S = 0.004
 
 
-def measurements(p: VehicleParams, n: int, seed: int) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    x, u, ys = np.zeros(5), 0.0, []
-    for _ in range(n):
-        u = 0.9 * u + 0.1 * rng.normal(0.0, 0.5)
-        x = qc.rk4_step(x, 15.0, u, p, T_S, substeps=4)
-        ys.append(qc.measurements(x, 15.0, u, p) + rng.normal(0.0, [0.3, 0.2, 0.001]))
-    return np.array(ys)
-
-
-def test_model_ekf_is_the_kalman_filter_on_a_linear_model(linear_corner) -> None:
+def test_model_ekf_is_the_kalman_filter_on_a_linear_model(linear_corner, corner_road) -> None:
     p, A, C = linear_corner(15.0)
     cfg = EstimatorConfig(kind="ekf")
     hA = T_S * A
@@ -35,7 +25,7 @@ def test_model_ekf_is_the_kalman_filter_on_a_linear_model(linear_corner) -> None
     R = np.diag(np.asarray(cfg.measurement_noise) ** 2)
     ekf = ModelEKF(NativeModel(p), cfg)
     x, P = np.zeros(5), ekf.P.copy()
-    for y in measurements(p, 400, seed=2):
+    for y in corner_road(p, 400, seed=2)[1]:
         ekf.step(y, np.ones(3, dtype=bool), 15.0, 0.0)
         x, P = Phi @ x, Phi @ P @ Phi.T + Q
         S = C @ P @ C.T + R
@@ -46,27 +36,23 @@ def test_model_ekf_is_the_kalman_filter_on_a_linear_model(linear_corner) -> None
         np.testing.assert_allclose(ekf.P, P, rtol=1e-5, atol=1e-12)
 
 
-def test_fmu_ekf_equals_native_ekf_and_tracks(fmu2: Path) -> None:
+def test_fmu_ekf_equals_native_ekf_and_tracks(fmu2: Path, corner_road) -> None:
     p = VehicleParams()
     cfg = EstimatorConfig(kind="ekf")
-    rng = np.random.default_rng(8)
+    truth, ys, _ = corner_road(p, 1000, seed=8)
     (m,) = open_models(fmu2, [p])
     try:
         native, fmu = ModelEKF(NativeModel(p), cfg), ModelEKF(m, cfg)
-        x, u, worst, est, truth = np.zeros(5), 0.0, 0.0, [], []
+        worst, est = 0.0, []
         valid = np.ones(3, dtype=bool)
-        for _ in range(1000):
-            u = 0.9 * u + 0.1 * rng.normal(0.0, 0.5)  # the road velocity, low-passed
-            x = qc.rk4_step(x, 15.0, u, p, T_S, substeps=4)
-            y = qc.measurements(x, 15.0, u, p) + rng.normal(0.0, [0.3, 0.2, 0.001])
+        for y in ys:
             native.step(y, valid, 15.0, 0.0)
             fmu.step(y, valid, 15.0, 0.0)
             worst = max(worst, float(np.max(np.abs(native.x - fmu.x))),
                         float(np.max(np.abs(native.P - fmu.P))))
             est.append(fmu.x[[qc.XD_B, qc.XD_W]])
-            truth.append(x[[qc.XD_B, qc.XD_W]])
         assert worst <= 1e-9
-        est, truth = np.array(est)[200:], np.array(truth)[200:]
+        est, truth = np.array(est)[200:], truth[200:][:, [qc.XD_B, qc.XD_W]]
         for i in range(2):  # body and wheel velocity follow the truth
             assert np.corrcoef(est[:, i], truth[:, i])[0, 1] > 0.8
     finally:

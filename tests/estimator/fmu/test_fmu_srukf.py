@@ -17,34 +17,14 @@ from estimator.srukf import SRUKF
 from vdyn.config import config_from_dict
 
 N_STEPS = 1500
-T_S = 0.004
 TOL = 1e-9
 
 
-def simulated_road(p: VehicleParams, n: int, seed: int, speed: float = 15.0):
-    """Truth and noisy measurements of one corner driving a random road: the quarter car of
-    estimator/quarter_car.py integrated by RK4 with 8 sub-steps, the road velocity xd_o a
-    low-passed random signal (eq. 12)."""
-    rng = np.random.default_rng(seed)
-    x = np.zeros(5)
-    xd_o = 0.0
-    truth, ys, obstacle = [], [], []
-    sigma = np.array([0.3, 0.2, 0.001])
-    for _ in range(n):
-        xd_o = 0.9 * xd_o + 0.1 * rng.normal(0.0, 0.5)
-        x = qc.rk4_step(x, speed, xd_o, p, T_S, substeps=8)
-        y = qc.measurements(x, speed, xd_o, p) + rng.normal(0.0, sigma)
-        truth.append(x)
-        ys.append(y)
-        obstacle.append(xd_o)
-    return np.array(truth), np.array(ys), np.array(obstacle)
-
-
 @pytest.mark.parametrize("xo", [False, True], ids=["srukf", "srukf_xo"])
-def test_fmu_srukf_equals_native_over_a_road(fmu2: Path, xo: bool) -> None:
+def test_fmu_srukf_equals_native_over_a_road(fmu2: Path, xo: bool, corner_road) -> None:
     p = VehicleParams()
     cfg = EstimatorConfig(kind="srukf_xo" if xo else "srukf")
-    truth, ys, obstacle = simulated_road(p, N_STEPS, seed=7)
+    truth, ys, obstacle = corner_road(p, N_STEPS, seed=7)
     (fmu_model,) = open_models(fmu2, [p])
     try:
         native, fmu = SRUKF(NativeModel(p), cfg), SRUKF(fmu_model, cfg)
@@ -69,7 +49,7 @@ def test_fmu_srukf_equals_native_over_a_road(fmu2: Path, xo: bool) -> None:
         fmu_model.close()
 
 
-def test_bank_with_fmu_models_equals_native_bank(fmu2: Path, tmp_path: Path) -> None:
+def test_bank_with_fmu_models_equals_native_bank(fmu2: Path, tmp_path: Path, corner_road) -> None:
     """The configuration path: [estimator] model = "fmu", fmu = PATH (relative to the file)."""
     (tmp_path / "models").mkdir()
     (tmp_path / "models" / "qc.fmu").write_bytes(fmu2.read_bytes())
@@ -84,7 +64,7 @@ def test_bank_with_fmu_models_equals_native_bank(fmu2: Path, tmp_path: Path) -> 
     assert load_models(native_cfg) is None
     fmu_bank = EstimatorBank(config.estimator, config.corners, backend="numpy", models=models)
     native_bank = EstimatorBank(native_cfg.estimator, native_cfg.corners, backend="numpy")
-    runs = [simulated_road(p, 1000, seed=11 + c) for c, p in enumerate(config.corners)]
+    runs = [corner_road(p, 1000, seed=11 + c) for c, p in enumerate(config.corners)]
     ys = np.stack([r[1] for r in runs], axis=1)
     obstacle = np.stack([r[2] for r in runs], axis=1)
     valid = np.ones((4, 3), dtype=bool)
