@@ -199,6 +199,18 @@ def _fwd(L, b, m):
 
 
 @njit(cache=True, error_model="numpy")
+def _nis(L, nu, buf, m):
+    """Normalised innovation squared nu^T (L L^T)^-1 nu = |L^-1 nu|^2 (buf: scratch, >= m)."""
+    for a in range(m):
+        buf[a] = nu[a]
+    _fwd(L, buf, m)
+    nis = 0.0
+    for a in range(m):
+        nis += buf[a] * buf[a]
+    return nis
+
+
+@njit(cache=True, error_model="numpy")
 def _bwd_t(L, b, m):
     """In place b <- L^-T b."""
     for i in range(m - 1, -1, -1):
@@ -351,13 +363,7 @@ def _srukf_correct(x, S, mv, C, work):
             d[j] = t
         if not _cholupdate(S, d, -1.0, NX):
             return 0.0, False
-    for c in range(mv):  # 14.
-        b[c] = nu[c]
-    _fwd(Sy, b, mv)
-    nis = 0.0
-    for c in range(mv):
-        nis += b[c] * b[c]
-    return nis, True
+    return _nis(Sy, nu, b, mv), True  # 14.
 
 
 @njit(cache=True, error_model="numpy")
@@ -629,13 +635,7 @@ def _ekf_correct(x, P, mv, work):
             for a in range(mv):
                 t += K[i, a] * b[a] * K[j, a]
             P[i, j] = t
-    for a in range(mv):  # 8. NIS = |L^-1 nu|^2
-        f[a] = nu[a]
-    _fwd(L, f, mv)
-    nis = 0.0
-    for a in range(mv):
-        nis += f[a] * f[a]
-    return nis, True
+    return _nis(L, nu, f, mv), True  # 8. NIS = |L^-1 nu|^2
 
 
 @njit(cache=True, error_model="numpy")
