@@ -39,9 +39,11 @@ def model(spec):
     m.close()
 
 
-def test_fmpy_validate_passes(fmu2: Path) -> None:
-    assert validate_fmu(str(fmu2)) == []
-    proc = subprocess.run([sys.executable, "-m", "fmpy", "validate", str(fmu2)],
+@pytest.mark.parametrize("version", [2, 3], ids=["fmi2", "fmi3"])
+def test_fmpy_validate_passes(version: int, request: pytest.FixtureRequest) -> None:
+    fmu = request.getfixturevalue(f"fmu{version}")
+    assert validate_fmu(str(fmu)) == []
+    proc = subprocess.run([sys.executable, "-m", "fmpy", "validate", str(fmu)],
                           capture_output=True, text=True, check=False)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "No problems found" in proc.stdout
