@@ -199,6 +199,26 @@ def _fwd(L, b, m):
 
 
 @njit(cache=True, error_model="numpy")
+def _gain_row(L, f, m, K, j):
+    """K[j, :m] = f (L L^T)^-1 for the innovation covariance factor L; f is overwritten (row j
+    of P_xy for the SR-UKF, of P H^T for the EKF)."""
+    _fwd(L, f, m)
+    _bwd_t(L, f, m)
+    for a in range(m):
+        K[j, a] = f[a]
+
+
+@njit(cache=True, error_model="numpy")
+def _correct(x, K, nu, m):
+    """x[:NX] <- x + K nu, the measurement update of the mean."""
+    for j in range(NX):
+        t = 0.0
+        for a in range(m):
+            t += K[j, a] * nu[a]
+        x[j] += t
+
+
+@njit(cache=True, error_model="numpy")
 def _nis(L, nu, buf, m):
     """Normalised innovation squared nu^T (L L^T)^-1 nu = |L^-1 nu|^2 (buf: scratch, >= m)."""
     for a in range(m):
@@ -346,15 +366,8 @@ def _srukf_correct(x, S, mv, C, work):
             for i in range(1, NS):
                 t += Wi * (X[i, j] - x[j]) * (Y[i, c] - yh[c])
             b[c] = t
-        _fwd(Sy, b, mv)  # 11. K = (P_xy / S_y^T) / S_y
-        _bwd_t(Sy, b, mv)
-        for c in range(mv):
-            K[j, c] = b[c]
-    for j in range(NX):  # 12.
-        t = 0.0
-        for c in range(mv):
-            t += K[j, c] * nu[c]
-        x[j] += t
+        _gain_row(Sy, b, mv, K, j)  # 11. K = (P_xy / S_y^T) / S_y
+    _correct(x, K, nu, mv)  # 12.
     for c in range(mv):  # 13. U = K S_y, downdate column by column
         for j in range(NX):
             t = 0.0
@@ -611,15 +624,8 @@ def _ekf_correct(x, P, mv, work):
     for j in range(NX):  # 5. K = P H' S^-1
         for a in range(mv):
             f[a] = HP[a, j]
-        _fwd(L, f, mv)
-        _bwd_t(L, f, mv)
-        for a in range(mv):
-            K[j, a] = f[a]
-    for j in range(NX):  # 6.
-        t = 0.0
-        for a in range(mv):
-            t += K[j, a] * nu[a]
-        x[j] += t
+        _gain_row(L, f, mv, K, j)
+    _correct(x, K, nu, mv)  # 6.
     for i in range(NX):  # 7. Joseph form P = (I - KH) P (I - KH)' + K R K'
         for j in range(NX):
             t = 1.0 if i == j else 0.0
