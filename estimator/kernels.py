@@ -515,12 +515,7 @@ def _rk4_jac(x, u, v, xdo, m, dt, sub, Phi, w):
             for j in range(NX):
                 M[i, j] = (1.0 if i == j else 0.0) + (h / 6.0) * (
                     D[0, i, j] + 2.0 * D[1, i, j] + 2.0 * D[2, i, j] + D[3, i, j])
-        for i in range(NX):
-            for j in range(NX):
-                s2 = 0.0
-                for q in range(NX):
-                    s2 += M[i, q] * Phi[q, j]
-                A[i, j] = s2
+        _matmul(M, Phi, A, NX, NX, NX)
         Phi[:, :] = A
 
 

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from estimator import quarter_car as qc
+from estimator.model import NativeModel
 from estimator.params import VehicleParams
 
 from estimator.fmu.benchmark import limit_blas_threads
@@ -56,3 +57,21 @@ def corner_road() -> Callable[..., tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """:func:`simulated_road`, for the tests that compare an FMU-backed filter with the native
     one."""
     return simulated_road
+
+
+def assert_model_equals_native(model, x, v: float, xd_o: float) -> None:
+    """An FMU-backed model gives the native model's derivatives, measurements and tire force
+    at one state (the per-state oracle of the FMI 2 and FMI 3 property tests)."""
+    native = NativeModel(model.params)
+    np.testing.assert_allclose(model.derivatives(x, v, xd_o), native.derivatives(x, v, xd_o),
+                               rtol=1e-13, atol=1e-12)
+    np.testing.assert_allclose(model.measurements(x, v, xd_o),
+                               native.measurements(x, v, xd_o), rtol=1e-13, atol=1e-15)
+    assert model.tire_force(x, v, xd_o) == pytest.approx(
+        float(qc.tire_force(x, v, xd_o, model.params)), rel=1e-13, abs=1e-9)
+
+
+@pytest.fixture(scope="session")
+def equals_native() -> Callable[..., None]:
+    """:func:`assert_model_equals_native`, for the FMI 2 and FMI 3 property tests."""
+    return assert_model_equals_native

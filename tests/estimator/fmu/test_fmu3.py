@@ -12,7 +12,6 @@ from fmpy.validation import validate_fmu
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from estimator import quarter_car as qc
 from estimator.fmu import contract as C
 from estimator.fmu import open_models
 from estimator.fmu.build import build_fmu
@@ -45,14 +44,8 @@ def test_fmi3_is_model_exchange(fmu3: Path) -> None:
 @settings(max_examples=100, deadline=None)
 @given(x=st.lists(st.floats(-3.0, 3.0), min_size=5, max_size=5).map(
     lambda a: np.array(a) * SCALE), v=st.floats(0.0, 60.0), xd_o=st.floats(-2.0, 2.0))
-def test_fmi3_derivatives_equal_native(model3: FmuModel, x, v, xd_o) -> None:
-    native = NativeModel(model3.params)
-    np.testing.assert_allclose(model3.derivatives(x, v, xd_o), native.derivatives(x, v, xd_o),
-                               rtol=1e-13, atol=1e-12)
-    np.testing.assert_allclose(model3.measurements(x, v, xd_o),
-                               native.measurements(x, v, xd_o), rtol=1e-13, atol=1e-15)
-    assert model3.tire_force(x, v, xd_o) == pytest.approx(
-        float(qc.tire_force(x, v, xd_o, model3.params)), rel=1e-13, abs=1e-9)
+def test_fmi3_derivatives_equal_native(model3: FmuModel, equals_native, x, v, xd_o) -> None:
+    equals_native(model3, x, v, xd_o)
 
 
 def test_fmi3_damper_array_from_the_vehicle_table(fmu3: Path) -> None:

@@ -102,14 +102,9 @@ states = st.lists(st.floats(-3.0, 3.0), min_size=5, max_size=5).map(
 
 @settings(max_examples=200, deadline=None)
 @given(x=states, v=st.floats(0.0, 60.0), xd_o=st.floats(-2.0, 2.0))
-def test_derivatives_equal_native_at_random_states(model: FmuModel, x, v, xd_o) -> None:
-    native = NativeModel(model.params)
-    np.testing.assert_allclose(model.derivatives(x, v, xd_o), native.derivatives(x, v, xd_o),
-                               rtol=1e-13, atol=1e-12)
-    np.testing.assert_allclose(model.measurements(x, v, xd_o),
-                               native.measurements(x, v, xd_o), rtol=1e-13, atol=1e-15)
-    assert model.tire_force(x, v, xd_o) == pytest.approx(
-        float(qc.tire_force(x, v, xd_o, model.params)), rel=1e-13, abs=1e-9)
+def test_derivatives_equal_native_at_random_states(model: FmuModel, equals_native, x, v,
+                                                   xd_o) -> None:
+    equals_native(model, x, v, xd_o)
 
 
 @st.composite
