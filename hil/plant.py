@@ -6,8 +6,10 @@ wheelbase/track positions, each of higher fidelity than the observer's model:
 
 - transmission ratio i(s) = i_a + i_b s + i_c s^3 (s = x_w - x_b, compression positive) whose
   linearisation is the observer's eq. 1; the spring is compressed by delta(s) = int i ds and
-  carries the static preload, so the force at the wheel is i(s) (F_0 / i_a + k_b delta(s))
-  (a conservative spring whose stiffness includes the preload term F_0 i_b / i_a);
+  carries the static preload, so the force at the wheel is i(s) (F_0 / i_a + k delta(s)) (a
+  conservative spring). Its stiffness k i(s)^2 + F_0 i'(s) / i_a has a preload term; the coil
+  rate k (:func:`coil_rate`) is chosen so that at static equilibrium it is the configured wheel
+  rate k_b i_a^2 of eq. 6, as a measured wheel rate would be, and departs from eq. 6 away from it;
 - the damper map at the damper speed i(s) s_dot (eq. 9) and Coulomb friction smoothed with a
   narrower tanh than the observer's, on the damper speed (eq. 10);
 - a linear tire (k_w, d_w) that lifts off: the contact force is never negative;
@@ -31,6 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from estimator.params import GRAVITY, Geometry, VehicleParams
+from vdyn.errors import HilError
 
 Array = NDArray[np.float64]
 
@@ -108,6 +111,19 @@ def static_tire_loads(p: PlantParams) -> Array:
     return static_body_loads(p) + np.array([c.wheel_mass for c in p.corners]) * GRAVITY
 
 
+def coil_rate(c: VehicleParams, f0: float) -> float:
+    """The full plant's coil rate, N/m: k_b less the preload's geometric stiffness
+    F_0 i_b / i_a^3, so that the preloaded spring on the progressive ratio has exactly the
+    configured wheel rate k_b i_a^2 at static equilibrium (the rate one measures on the car)."""
+    k = c.spring_stiffness - f0 * c.transmission_slope / c.transmission_ratio**3
+    if not k > 0.0:
+        raise HilError(f"spring_stiffness {c.spring_stiffness} N/m is below the preload's "
+                       f"geometric stiffness {c.spring_stiffness - k:.0f} N/m "
+                       f"(transmission_slope {c.transmission_slope} 1/m): no coil gives that "
+                       "wheel rate")
+    return k
+
+
 def pack(p: PlantParams) -> Packed:
     corner = np.zeros((4, 13))
     f0 = static_body_loads(p)
@@ -118,7 +134,8 @@ def pack(p: PlantParams) -> Packed:
     for k, c in enumerate(p.corners):
         x, y = p.geometry.corner_position(names[k])
         quarter = p.kind == QUARTER
-        corner[k] = (c.body_mass, c.wheel_mass, c.spring_stiffness, c.tire_stiffness,
+        corner[k] = (c.body_mass, c.wheel_mass,
+                     c.spring_stiffness if quarter else coil_rate(c, f0[k]), c.tire_stiffness,
                      c.tire_damping, c.transmission_ratio, c.transmission_slope,
                      0.0 if quarter else p.cubic_ratio, c.friction_force,
                      c.friction_epsilon if quarter else p.friction_epsilon, f0[k], x, y)

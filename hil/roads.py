@@ -236,16 +236,32 @@ class RoadInput:
             zd[:, c] = slope * self.speed
         return z, zd
 
-    def obstacle_velocity(self, t: Array) -> Array:
-        """xd_o ahead of each wheel: d/dt of the obstacle-only height under it, (len(t), 4)."""
+    def _obstacle(self, t: Array, which: int) -> Array:
         t = np.asarray(t, dtype=float)
         out = np.zeros((t.size, 4))
         if self.obstacle is None:
             return out
         for c in range(4):
             tr = self.obstacle[self._side(c)]
-            out[:, c] = tr.at(self.speed * t + self.wheel_offsets[c])[1] * self.speed
+            out[:, c] = tr.at(self.speed * t + self.wheel_offsets[c])[which]
         return out
+
+    def obstacle_height(self, t: Array) -> Array:
+        """The obstacle-only height under each wheel, m, (len(t), 4)."""
+        return self._obstacle(t, 0)
+
+    def obstacle_velocity(self, t: Array) -> Array:
+        """d/dt of the obstacle-only height under each wheel at the instants t, (len(t), 4)."""
+        return self._obstacle(t, 1) * self.speed
+
+    def obstacle_rate(self, t: Array, interval: float) -> Array:
+        """The mean obstacle velocity over the interval (t - interval, t] under each wheel:
+        the height change over it divided by ``interval``, (len(t), 4). This is the xd_o an
+        observer holds over its prediction step to t (eq. 12): it moves x_g by exactly the
+        obstacle's rise, where the instantaneous velocity at t would lead by up to a step and,
+        on a curb's short enveloped flank, overshoot the height."""
+        t = np.asarray(t, dtype=float)
+        return (self.obstacle_height(t) - self.obstacle_height(t - interval)) / interval
 
 
 @dataclass(frozen=True)
@@ -286,4 +302,7 @@ class RigInput:
         return z, zd
 
     def obstacle_velocity(self, t: Array) -> Array:
+        return np.zeros((np.asarray(t).size, 4))
+
+    def obstacle_rate(self, t: Array, interval: float) -> Array:
         return np.zeros((np.asarray(t).size, 4))

@@ -8,7 +8,7 @@ obstacle preview (the paper's setups of section 6.2) the ``OBSTACLE`` frame carr
 
 Obstacle scenarios repeat their event every ``period`` seconds from ``first`` on, over a smooth
 (ISO A) background; a curb alternates up and down. ``table4`` is the obstacle crossing of the
-paper's Table 4 (bump, pothole, curb up, curb down, at 10 m/s).
+paper's Table 4 (3 cm bump, 2 cm pothole, 2.5 cm curb up and down, at 10 m/s).
 """
 
 from __future__ import annotations
@@ -77,18 +77,22 @@ def _event(kind: str, side: str, speed: int, height: float, length: float) -> Sc
                     duration=30.0)
 
 
-_TABLE4_EVENTS = (Obstacle("bump", 0.0, 0.06, 0.6, "both"),
-                  Obstacle("pothole", 0.0, 0.04, 0.4, "both"),
-                  Obstacle("curb", 0.0, 0.05, 0.0, "both"),
-                  Obstacle("curb", 0.0, -0.05, 0.0, "both"))
+# Moderate obstacles, as the paper's observer is built for: its tire (eq. 6) never leaves the
+# road, so while a wheel flies no preview, timely or late, describes what the tire touches. At
+# twice these heights the tire is off the road in 2.9 % of the samples and setups 2 and 3 tie
+# on body velocity (README "Simulated world").
+_TABLE4_EVENTS = (Obstacle("bump", 0.0, 0.03, 0.6, "both"),
+                  Obstacle("pothole", 0.0, 0.02, 0.4, "both"),
+                  Obstacle("curb", 0.0, 0.025, 0.0, "both"),
+                  Obstacle("curb", 0.0, -0.025, 0.0, "both"))
 
 
 def _table4(setup: int) -> Scenario:
     suffix = "" if setup == 1 else f"-xo{setup}"
     what = {1: "perfect preview (setup 1)", 2: "preview shape x0.5 (setup 2)",
             3: "preview x0.5 and 50 ms late (setup 3)"}[setup]
-    return Scenario(f"table4{suffix}", f"paper Table 4 obstacle crossing: bump, pothole, curb "
-                    f"up/down every 2.5 s at 10 m/s on ISO A, {what}",
+    return Scenario(f"table4{suffix}", f"paper Table 4 obstacle crossing: 3 cm bump, 2 cm "
+                    f"pothole, 2.5 cm curb up/down every 2.5 s at 10 m/s on ISO A, {what}",
                     road_class="A", speed=10.0, events=_TABLE4_EVENTS, first=2.0, period=2.5,
                     obstacle_setup=setup, duration=30.0)
 

@@ -113,16 +113,19 @@ def road_input(scenario: Scenario, config: Config, duration: float,
     return roads.RoadInput(left, right, v, offsets, obstacle)
 
 
-def preview(excitation: roads.RoadInput | roads.RigInput, t: Array, setup: int) -> Array | None:
-    """The OBSTACLE frame's xd_o for the paper's setups 1-3 (None: no obstacle sender)."""
+def preview(excitation: roads.RoadInput | roads.RigInput, t: Array, setup: int,
+            sample_time: float = 0.004) -> Array | None:
+    """The OBSTACLE frame's xd_o for the paper's setups 1-3 (None: no obstacle sender): the mean
+    obstacle velocity over the sample interval that ends at the frame's sampling instant
+    (README "Bus"), exact in setup 1, scaled by 0.5 in setup 2, also 50 ms late in setup 3."""
     if setup == 0:
         return None
     if setup == 1:
-        return excitation.obstacle_velocity(t)
+        return excitation.obstacle_rate(t, sample_time)
     if setup == 2:
-        return PREVIEW_SCALE * excitation.obstacle_velocity(t)
+        return PREVIEW_SCALE * excitation.obstacle_rate(t, sample_time)
     if setup == 3:
-        return PREVIEW_SCALE * excitation.obstacle_velocity(t - PREVIEW_DELAY)
+        return PREVIEW_SCALE * excitation.obstacle_rate(t - PREVIEW_DELAY, sample_time)
     raise HilError(f"obstacle setup must be 0..3, not {setup}")
 
 
@@ -152,7 +155,7 @@ def simulate(name: str | Scenario, duration: float | None = None, config: Config
     params = plant_params(config, scenario, np.random.default_rng([seed, 7]), perturb)
     run = simulate_plant(params, excitation, duration, ts)
     setup = scenario.obstacle_setup if obstacle_setup is None else obstacle_setup
-    xd_o = preview(excitation, run.t, setup)
+    xd_o = preview(excitation, run.t, setup, ts)
     sv = measure(run, config.geometry, scenario.speed, config.sensors, rng, xd_o,
                  quarter=scenario.plant == "quarter")
     frames: list[can.Message] = []

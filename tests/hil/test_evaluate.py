@@ -44,3 +44,36 @@ def test_eval_json_shape_on_a_short_run(capsys, tmp_path):
         assert set(row) == {"body_vel", "wheel_vel", "tire_force"}
     assert sorted(p.name for p in tmp_path.glob("*.png")) == [
         "fig5_sweep_tire_force.png", "fig6_obstacle.png", "table2_road.png"]
+
+
+@pytest.fixture(scope="module")
+def tables():
+    """Tables 2 and 4 as `vdyn eval` computes them, on 30 s runs (60 s for Table 2 there)."""
+    from hil.evaluate import Reporter, table2, table4
+
+    config = load_config(None)
+    rep = Reporter(8, quiet=True)
+    return table2(config, 30.0, rep), table4(config, 30.0, rep)
+
+
+def test_table2_targets_hold(tables):
+    """Issue targets: SR-UKF_opt at least the paper's SR-UKF_opt on the stochastic road, and
+    the SR-UKF better than the EKF on body and wheel velocity."""
+    t2, _ = tables
+    opt = t2["SRUKF_opt"]
+    assert opt["body_vel"] >= 0.78 and opt["wheel_vel"] >= 0.85 and opt["tire_force"] >= 0.98
+    for key in ("body_vel", "wheel_vel"):
+        assert opt[key] > t2["EKF_opt"][key] + 0.02, key
+        assert t2["SRUKF_ini"][key] > t2["EKF_ini"][key], key
+
+
+def test_table4_findings_hold(tables):
+    """Paper section 6.2: the obstacle preview improves body velocity; a 50 ms delay (setup 3)
+    costs more than a 0.5 scale error (setup 2), on body and wheel velocity."""
+    _, t4 = tables
+    plain, perfect, scaled, late = (t4[k] for k in ("SRUKF", "SRUKF_xo_1", "SRUKF_xo_2",
+                                                    "SRUKF_xo_3"))
+    assert perfect["body_vel"] > plain["body_vel"] + 0.01
+    for key in ("body_vel", "wheel_vel"):
+        assert perfect[key] - late[key] > perfect[key] - scaled[key] + 0.003, key
+    assert late["tire_force"] <= scaled["tire_force"]

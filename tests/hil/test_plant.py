@@ -7,6 +7,7 @@ import pytest
 
 from estimator.params import GRAVITY, Geometry, VehicleParams
 from hil import plant as pl
+from vdyn.errors import HilError
 
 
 class Flat:
@@ -136,18 +137,31 @@ def test_compiled_derivatives_equal_the_python_reference():
             assert np.allclose(ft, ft_ref, rtol=1e-12)
 
 
-def test_full_vehicle_suspension_is_stiffer_than_the_observers_linearisation():
-    """The preloaded spring on a progressive ratio adds F_0 i_b / i_a of stiffness: the truth is
-    not the observer's F_s = k_b i_wb^2 s."""
+def _spring_force(pk, s):
+    return pl._suspension(pl.FULL, pk.corner[0], pk.dmp_v[0], pk.dmp_f[0], s, 0.0)[0]
+
+
+def test_full_vehicle_spring_has_the_configured_wheel_rate_at_rest_only():
+    """The preloaded spring on a progressive ratio adds F_0 i'(s) / i_a of stiffness; the coil is
+    chosen so that at rest the wheel rate is eq. 6's k_b i_a^2 (what the configuration states),
+    while away from rest the truth departs from the observer's F_s = k_b i_wb^2 s."""
     p = params(pl.FULL)
     pk = pl.pack(p)
-    cp = pk.corner[0]
-    s = 1e-4
-    f_plus, _ = pl._suspension(pl.FULL, cp, pk.dmp_v[0], pk.dmp_f[0], s, 0.0)
-    f_minus, _ = pl._suspension(pl.FULL, cp, pk.dmp_v[0], pk.dmp_f[0], -s, 0.0)
-    k_true = (f_plus - f_minus) / (2 * s)
     c = VehicleParams()
-    k_obs = c.spring_stiffness * c.transmission_ratio**2
     f0 = pl.static_body_loads(p)[0]
-    assert k_true == pytest.approx(k_obs + f0 * c.transmission_slope / c.transmission_ratio,
-                                   rel=1e-6)
+    h = 1e-4
+    k_rest = (_spring_force(pk, h) - _spring_force(pk, -h)) / (2 * h)
+    assert k_rest == pytest.approx(c.spring_stiffness * c.transmission_ratio**2, rel=1e-6)
+    assert pk.corner[0, pl.C_KB] == pytest.approx(
+        c.spring_stiffness - f0 * c.transmission_slope / c.transmission_ratio**3)
+    for s in (-0.06, 0.06):
+        i_wb = c.transmission_ratio + c.transmission_slope * s
+        eq6 = f0 + c.spring_stiffness * i_wb**2 * s
+        assert abs(_spring_force(pk, s) - eq6) > 0.01 * abs(eq6 - f0), s
+
+
+def test_a_wheel_rate_below_the_preload_stiffness_is_refused():
+    soft = replace(VehicleParams(), spring_stiffness=1000.0)
+    with pytest.raises(HilError, match="spring_stiffness 1000.0 N/m"):
+        pl.pack(params(pl.FULL, corner=soft))
+    pl.pack(params(pl.QUARTER, corner=soft))  # eq. 6 exactly: any positive rate

@@ -94,6 +94,27 @@ def test_obstacle_velocity_is_the_rate_of_the_obstacle_height():
     assert xd_o[:, 0].max() > 0.5  # 6 cm over 0.5 m at 8 m/s
 
 
+def test_preview_moves_the_road_state_by_exactly_the_obstacle_height():
+    """Held over each 4 ms prediction step (eq. 12), the setup-1 xd_o adds up to the obstacle's
+    height at every sample, also over a curb's short enveloped flank; setups 2 and 3 are that
+    scaled by 0.5 and 50 ms late."""
+    from hil.simulate import PREVIEW_DELAY, PREVIEW_SCALE, preview
+
+    obs = (roads.Obstacle("curb", 10.0, 0.08, 0.0), roads.Obstacle("pothole", 20.0, 0.05, 0.4))
+    ol, orr = roads.obstacle_tracks(obs, -5.0, 40.0)
+    road = roads.RoadInput(ol, orr, 10.0, (0.0, 0.0, -2.5, -2.5), obstacle=(ol, orr))
+    T = 0.004
+    t = T * np.arange(1000)
+    for setup, scale, late in ((1, 1.0, 0.0), (2, PREVIEW_SCALE, 0.0),
+                               (3, PREVIEW_SCALE, PREVIEW_DELAY)):
+        xd_o = preview(road, t, setup, T)
+        h = road.obstacle_height(t - late)
+        rise = np.cumsum(xd_o * T, axis=0)
+        assert np.allclose(rise[1:], scale * (h[1:] - h[0]), atol=1e-12), setup
+    assert h[:, 0].max() == pytest.approx(0.08)
+    assert preview(road, t, 0, T) is None
+
+
 @pytest.mark.parametrize("phase", [(0, 0, 0, 0), (0, math.pi, 0, math.pi)])
 def test_rig_sweep_velocity_is_the_derivative(phase):
     rig = roads.RigInput(0.5, 20.0, 20.0, phase=phase)
