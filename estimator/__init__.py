@@ -40,6 +40,6 @@ Shapes: one corner's state is ``(5,)``; a bank of corners is ``(n_corner, 5)``, 
 Time, when it appears, is float seconds.
 """
 
-from estimator.params import CORNERS, EstimatorConfig, Geometry, VehicleParams
+from vdyn.estimator.params import CORNERS, EstimatorConfig, Geometry, VehicleParams
 
 __all__ = ["CORNERS", "EstimatorConfig", "Geometry", "VehicleParams"]

@@ -27,7 +27,7 @@ plain filter, bit for bit); only the channels flagged in ``adaptive_r_channels``
 (lambda = 1 for the others). A filter reset clears the means (lambda = 1). The NIS and its gate
 are computed with the adapted R, so a de-weighted mismatch no longer counts as divergence.
 
-The compiled kernels (:mod:`estimator.kernels`) implement the same rule on the ``aux`` state
+The compiled kernels (:mod:`vdyn.estimator.kernels`) implement the same rule on the ``aux`` state
 columns ``AUX_PN`` (the three <nu^2>) and ``AUX_PS`` (the three <s>).
 """
 
@@ -36,9 +36,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from estimator.params import EstimatorConfig
-from estimator.sigma_points import Array
+from vdyn.estimator.params import EstimatorConfig
+from vdyn.estimator.sigma_points import Array
 
 N_Y = 3
 

@@ -1,10 +1,11 @@
 """Four corners in one call: the estimator bank the gateway steps every 4 ms.
 
-``backend="numba"`` runs the compiled kernels of :mod:`estimator.kernels` (all four corners in
+``backend="numba"`` runs the compiled kernels of :mod:`vdyn.estimator.kernels` (all four corners in
 one call, preallocated work buffers); ``backend="numpy"`` runs four reference filters
-(:class:`~estimator.srukf.SRUKF` / :class:`~estimator.ekf.EKF`). Both apply the same health
-rules (:mod:`estimator.health`) and give the same outputs to rounding. ``models`` (four
-:class:`~estimator.model.PredictionModel`, e.g. FMU-backed) forces the NumPy path.
+(:class:`~vdyn.estimator.srukf.SRUKF` / :class:`~vdyn.estimator.ekf.EKF`). Both apply the same
+health
+rules (:mod:`vdyn.estimator.health`) and give the same outputs to rounding. ``models`` (four
+:class:`~vdyn.estimator.model.PredictionModel`, e.g. FMU-backed) forces the NumPy path.
 
 Example
 -------
@@ -20,14 +21,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from vdyn.estimator import health as hl
+from vdyn.estimator import quarter_car as qc
+from vdyn.estimator.ekf import EKF
+from vdyn.estimator.model import NativeModel, PredictionModel
+from vdyn.estimator.params import EstimatorConfig, VehicleParams
+from vdyn.estimator.sigma_points import Array
+from vdyn.estimator.srukf import SRUKF
 
-from estimator import health as hl
-from estimator import quarter_car as qc
-from estimator.ekf import EKF
-from estimator.model import NativeModel, PredictionModel
-from estimator.params import EstimatorConfig, VehicleParams
-from estimator.sigma_points import Array
-from estimator.srukf import SRUKF
 from vdyn.errors import EstimatorError, FmuError
 
 N_CORNER = 4
@@ -82,7 +83,7 @@ class EstimatorBank:
         if len(corners) != N_CORNER:
             raise EstimatorError(f"the bank needs {N_CORNER} corners, got {len(corners)}")
         if models is None and config.model == "fmu":  # [estimator] model = "fmu", fmu = PATH
-            from estimator.fmu import open_models
+            from vdyn.estimator.fmu import open_models
 
             models = open_models(config.fmu, corners)
         if models is not None:
@@ -98,7 +99,7 @@ class EstimatorBank:
         if backend == "numpy":
             self._filters = self._make_filters(models)
         else:
-            from estimator.compiled import CompiledBank
+            from vdyn.estimator.compiled import CompiledBank
 
             self._compiled = CompiledBank(config, self.corners, self.health)
 
@@ -108,7 +109,7 @@ class EstimatorBank:
         if self.kind == "ekf":
             # a prediction model (FMU) has the damper inside: EKF on the whole model with
             # central-difference Jacobians of the RK4 step (estimator.fmu.ekf)
-            from estimator.fmu.ekf import ModelEKF
+            from vdyn.estimator.fmu.ekf import ModelEKF
 
             return [ModelEKF(m, self.config) for m in models]  # type: ignore[misc]
         ms = models if models is not None else [NativeModel(p) for p in self.corners]

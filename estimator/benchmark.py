@@ -3,7 +3,7 @@
 A *cycle* is predict + update of all four corners with the three measurements: one
 ``EstimatorBank.step`` (the whole call as the gateway sees it, Python wrapper included) or, for
 the baseline, ``predict`` + ``update`` of four filterpy ``UnscentedKalmanFilter`` objects with
-the same model (RK4 of :class:`~estimator.model.NativeModel`), the same
+the same model (RK4 of :class:`~vdyn.estimator.model.NativeModel`), the same
 ``MerweScaledSigmaPoints`` and weights. The inputs are a simulated quarter-car run, cycled.
 The garbage collector is paused while timing. Not a test module.
 """
@@ -18,11 +18,10 @@ from typing import Any
 
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
-
-from estimator import quarter_car as qc
-from estimator.bank import EstimatorBank
-from estimator.model import NativeModel, rk4
-from estimator.params import EstimatorConfig, VehicleParams
+from vdyn.estimator import quarter_car as qc
+from vdyn.estimator.bank import EstimatorBank
+from vdyn.estimator.model import NativeModel, rk4
+from vdyn.estimator.params import EstimatorConfig, VehicleParams
 
 SPEED = 20.0
 

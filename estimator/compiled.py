@@ -1,7 +1,7 @@
 """The compiled backend of the bank: packs parameters into plain arrays, owns the preallocated
-state and work buffers, and calls :func:`estimator.kernels.bank_step` once per sample.
+state and work buffers, and calls :func:`vdyn.estimator.kernels.bank_step` once per sample.
 
-Packing (indices in :mod:`estimator.kernels`): a model row per corner
+Packing (indices in :mod:`vdyn.estimator.kernels`): a model row per corner
 ``[m_b, m_w, k_b, k_w, d_w, i_a, i_b, F_f,const, epsilon_f, beta, n_points, v_1..v_N, F_1..F_N]``
 (maps padded to the longest one), a float constant vector ``[T_s, gamma, W0m, W0c, Wi, sqrt(Q)
 diag (5), sqrt(R) diag (3), sqrt(P_ini) diag (5), NIS gates dof 0..3, adaptive R gain a,
@@ -14,12 +14,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-
-from estimator import health as hl
-from estimator import kernels as kn
-from estimator.adaptive import smoothing_gain
-from estimator.params import EstimatorConfig, VehicleParams
-from estimator.sigma_points import Array, merwe_weights
+from vdyn.estimator import health as hl
+from vdyn.estimator import kernels as kn
+from vdyn.estimator.adaptive import smoothing_gain
+from vdyn.estimator.params import EstimatorConfig, VehicleParams
+from vdyn.estimator.sigma_points import Array, merwe_weights
 
 
 def pack_models(corners: Sequence[VehicleParams]) -> Array:
@@ -69,7 +68,7 @@ class CompiledBank:
 
     ``S`` holds lower factors S_x (SR-UKF) or covariances P (EKF); ``aux`` the EKF's damper
     history [z_last, age, rate] and the adaptive-R means <nu^2> (3), <s> (3) of
-    :mod:`estimator.adaptive`; the health counters are those of the ``health`` object.
+    :mod:`vdyn.estimator.adaptive`; the health counters are those of the ``health`` object.
     """
 
     def __init__(self, config: EstimatorConfig, corners: Sequence[VehicleParams],

@@ -3,7 +3,7 @@
 The EKF baseline of the paper separates the damper from the prediction model: the damper force
 is a fictitious input computed from the measured damper deflection rate through the map, and
 friction is neglected; the Jacobians of the remaining model are analytic
-(:mod:`estimator.jacobians`).
+(:mod:`vdyn.estimator.jacobians`).
 
 Fictitious input. With z_d = i_wb (x_b - x_w) (eq. 11), the damper speed (compression
 positive) is v_d = i_wb (xd_w - xd_b) ~ -dz_d/dt (neglecting di_wb/dt (x_b - x_w), second
@@ -18,13 +18,12 @@ The paper, section 4.2; M. Koch et al., 2010 (the EKF with the damper as input).
 from __future__ import annotations
 
 import numpy as np
-
-from estimator import quarter_car as qc
-from estimator.adaptive import NoiseAdapter
-from estimator.jacobians import h_ekf, jac_h, rk4_with_jacobian
-from estimator.params import EstimatorConfig, VehicleParams
-from estimator.sigma_points import Array, solve_lower, solve_lower_t
-from estimator.srukf import N_X, initial_factor
+from vdyn.estimator import quarter_car as qc
+from vdyn.estimator.adaptive import NoiseAdapter
+from vdyn.estimator.jacobians import h_ekf, jac_h, rk4_with_jacobian
+from vdyn.estimator.params import EstimatorConfig, VehicleParams
+from vdyn.estimator.sigma_points import Array, solve_lower, solve_lower_t
+from vdyn.estimator.srukf import N_X, initial_factor
 
 
 class DamperInput:
@@ -135,8 +134,8 @@ class EKF(LinearisedUpdate):
         8. NIS     = nu^T S^-1 nu
         9. <nu^2>, <s> <- smoothed nu_k^2, s_k = (H P^- H^T)_kk + R_k
 
-    Lambda = diag(lambda_k) is the adaptive measurement noise of :mod:`estimator.adaptive`
-    (as in :class:`~estimator.srukf.SRUKF`); ``adaptive_r_max = 1`` gives the plain EKF.
+    Lambda = diag(lambda_k) is the adaptive measurement noise of :mod:`vdyn.estimator.adaptive`
+    (as in :class:`~vdyn.estimator.srukf.SRUKF`); ``adaptive_r_max = 1`` gives the plain EKF.
     """
 
     def __init__(self, params: VehicleParams, config: EstimatorConfig) -> None:

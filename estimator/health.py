@@ -11,7 +11,7 @@ A corner is reset to its safe state (x = 0 static equilibrium, S_x = sqrt(P_ini)
 3. the normalised innovation squared exceeded the chi-square gate of probability
    ``nis_gate_probability`` (dof = number of measurements used) in ``nis_reset_steps``
    consecutive updates: ``CAUSE_NIS``. Steps without a measurement neither count nor clear.
-   The NIS is that of the adapted measurement noise (:mod:`estimator.adaptive`): a channel
+   The NIS is that of the adapted measurement noise (:mod:`vdyn.estimator.adaptive`): a channel
    whose model no longer fits is first de-weighted (at most ``adaptive_r_max``), so this rule
    fires only when the mismatch outgrows that, or on a true divergence.
 
@@ -29,8 +29,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from estimator.params import EstimatorConfig
+from vdyn.estimator.params import EstimatorConfig
 
 CAUSE_NONE = 0
 CAUSE_INPUT = 1

@@ -2,7 +2,7 @@
 
 The damper is taken out of the state equations and enters as a fictitious input ``u``: the map
 force F_d,map evaluated at the damper speed derived from the measured deflection (see
-:mod:`estimator.ekf`). Friction is neglected. What remains is nonlinear only through the
+:mod:`vdyn.estimator.ekf`). Friction is neglected. What remains is nonlinear only through the
 transmission ratio i_wb(x) = i_a + i_b (x_w - x_b) (eq. 1)::
 
     F_s  = k_b i_wb^2 (x_w - x_b),   F_d = i_wb u,   F_st = k_w (x_g - x_w),
@@ -18,9 +18,8 @@ O(T_s^5) but only the former is the derivative of the map the filter actually pr
 from __future__ import annotations
 
 import numpy as np
-
-from estimator.params import VehicleParams
-from estimator.quarter_car import N_X, X_B, X_G, X_W, XD_B, XD_W, Array
+from vdyn.estimator.params import VehicleParams
+from vdyn.estimator.quarter_car import N_X, X_B, X_G, X_W, XD_B, XD_W, Array
 
 
 def f_ekf(x: Array, u: float, v: float, xd_o: float, p: VehicleParams) -> Array:

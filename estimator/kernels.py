@@ -1,16 +1,17 @@
 """Compiled SR-UKF / SR-UKF_xo / EKF steps of all four corners in one call (numba).
 
-The kernels take plain arrays (packed and owned by :class:`estimator.compiled.CompiledBank`):
+The kernels take plain arrays (packed and owned by :class:`vdyn.estimator.compiled.CompiledBank`):
 a model row per corner, the filter constants, the state (x, S_x or P, damper history), the
-health counters of :class:`estimator.health.Health`, a preallocated work buffer (carved into
+health counters of :class:`vdyn.estimator.health.Health`, a preallocated work buffer (carved into
 views per corner: no heap allocation in the hot path), and the output arrays. They implement
-exactly the algorithms of :class:`~estimator.srukf.SRUKF` and :class:`~estimator.ekf.EKF` (step
-numbers refer to their docstrings) and the rules of :mod:`estimator.health`; the tests check
+exactly the algorithms of :class:`~vdyn.estimator.srukf.SRUKF` and
+:class:`~vdyn.estimator.ekf.EKF` (step
+numbers refer to their docstrings) and the rules of :mod:`vdyn.estimator.health`; the tests check
 them against those NumPy references to 1e-12.
 
 Every ``@njit`` function lives in this one file: numba's ``cache=True`` keys a cached function
 on its own source file, so a kernel inlining helpers from another file could be served stale
-(the few constants read from :mod:`estimator.health` are frozen the same way). Helpers index
+(the few constants read from :mod:`vdyn.estimator.health` are frozen the same way). Helpers index
 2-D arrays by row instead of slicing: a view costs more than a model evaluation. They compile
 with ``error_model="numpy"``: a division by zero gives inf/NaN, which the health rules turn into
 a reset, never an exception in the 4 ms loop.
@@ -21,9 +22,8 @@ from __future__ import annotations
 import math
 
 from numba import njit
-
-from estimator import health as hl
-from estimator.params import GRAVITY
+from vdyn.estimator import health as hl
+from vdyn.estimator.params import GRAVITY
 
 # model row (per corner)
 P_MB, P_MW, P_KB, P_KW, P_DW, P_IA, P_IB, P_FFC, P_EPS, P_BETA, P_NPTS = range(11)

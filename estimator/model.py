@@ -11,9 +11,8 @@ from __future__ import annotations
 from typing import Protocol
 
 import numpy as np
-
-from estimator import quarter_car as qc
-from estimator.params import VehicleParams
+from vdyn.estimator import quarter_car as qc
+from vdyn.estimator.params import VehicleParams
 
 Array = qc.Array
 
@@ -34,7 +33,7 @@ class PredictionModel(Protocol):
 
 
 class NativeModel:
-    """The quarter car of :mod:`estimator.quarter_car` as a :class:`PredictionModel`."""
+    """The quarter car of :mod:`vdyn.estimator.quarter_car` as a :class:`PredictionModel`."""
 
     def __init__(self, params: VehicleParams) -> None:
         self.params = params

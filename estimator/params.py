@@ -24,7 +24,7 @@ from dataclasses import dataclass, fields
 from vdyn.errors import ConfigError
 
 CORNERS: tuple[str, ...] = ("FL", "FR", "RL", "RR")
-GRAVITY = 9.80665  # m/s^2, DESIGN.md section 3
+GRAVITY = 9.80665  # m/s^2, docs/design.md §3
 
 ESTIMATOR_KINDS = ("srukf", "srukf_xo", "ekf")
 MODEL_BACKENDS = ("native", "fmu")
@@ -46,7 +46,7 @@ def _non_negative(obj: object, *names: str) -> None:
 
 @dataclass(frozen=True)
 class VehicleParams:
-    """One corner of the quarter-vehicle model (paper section 3.2, Table 1; DESIGN.md section 3).
+    """One corner of the quarter-vehicle model (paper section 3.2, Table 1; docs/design.md §3).
 
     Parameters
     ----------
@@ -107,7 +107,7 @@ class VehicleParams:
 
     @property
     def static_tire_load(self) -> float:
-        """(m_b + m_w) g, N: the tire force at rest (DESIGN.md section 3)."""
+        """(m_b + m_w) g, N: the tire force at rest (docs/design.md §3)."""
         return (self.body_mass + self.wheel_mass) * GRAVITY
 
 

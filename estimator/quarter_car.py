@@ -1,6 +1,6 @@
 """The nonlinear quarter-vehicle model of the paper (sections 3.2 and 4.1), pure NumPy.
 
-State (paper eq. 2, DESIGN.md section 3), deviations from static equilibrium, up positive::
+State (paper eq. 2, docs/design.md §3), deviations from static equilibrium, up positive::
 
     x = [x_b, xd_b, x_w, xd_w, x_g]      m, m/s, m, m/s, m
 
@@ -10,7 +10,7 @@ the plain SR-UKF). Measurements (eq. 11)::
     y = [xdd_b, xdd_w, z_d]              m/s^2, m/s^2, m
 
 Every function takes ``x`` of shape ``(..., 5)`` (a state or a stack of sigma points) and a
-:class:`~estimator.params.VehicleParams`; it is the reference the compiled kernels are tested
+:class:`~vdyn.estimator.params.VehicleParams`; it is the reference the compiled kernels are tested
 against, and the model the FMU backend must reproduce.
 """
 
@@ -18,8 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
-
-from estimator.params import GRAVITY, VehicleParams
+from vdyn.estimator.params import GRAVITY, VehicleParams
 
 # State indices (paper eq. 2), units in the comment.
 X_B = 0  # body position, m
@@ -42,7 +41,7 @@ Array = NDArray[np.float64]
 
 def damper_map(v_d: Array | float, p: VehicleParams) -> Array:
     """F_d,map(v_d): linear interpolation between the characteristic points, the end segments
-    extended linearly (DESIGN.md section 3). v_d > 0 in compression."""
+    extended linearly (docs/design.md §3). v_d > 0 in compression."""
     xp = np.asarray(p.damper_velocity, dtype=float)
     fp = np.asarray(p.damper_force, dtype=float)
     v_d = np.asarray(v_d, dtype=float)
@@ -75,7 +74,7 @@ def road_rate(x: Array, v: float, xd_o: Array | float, p: VehicleParams) -> Arra
 
 
 def derivatives(x: Array, v: float, xd_o: Array | float, p: VehicleParams) -> Array:
-    """dx/dt of the quarter-car (eq. 6 / 12 as cleaned up in DESIGN.md section 3)."""
+    """dx/dt of the quarter-car (eq. 6 / 12 as cleaned up in docs/design.md §3)."""
     x = np.asarray(x, dtype=float)
     F_s, F_d, F_f = suspension_forces(x, p)
     xd_g = road_rate(x, v, xd_o, p)
@@ -103,7 +102,7 @@ def measurements(x: Array, v: float, xd_o: Array | float, p: VehicleParams) -> A
 
 def tire_force(x: Array, v: float, xd_o: Array | float, p: VehicleParams) -> Array:
     """Total vertical tire contact force, N: (m_b + m_w) g + k_w (x_g - x_w) + d_w (xd_g - xd_w),
-    zero when the tire is off the ground (DESIGN.md section 3)."""
+    zero when the tire is off the ground (docs/design.md §3)."""
     x = np.asarray(x, dtype=float)
     xd_g = road_rate(x, v, xd_o, p)
     F = ((p.body_mass + p.wheel_mass) * GRAVITY
@@ -115,6 +114,6 @@ def tire_force(x: Array, v: float, xd_o: Array | float, p: VehicleParams) -> Arr
 def rk4_step(x: Array, v: float, xd_o: Array | float, p: VehicleParams, dt: float,
              substeps: int = 1) -> Array:
     """One sample step by classic Runge-Kutta 4 with the inputs held (paper section 4)."""
-    from estimator.model import NativeModel, rk4
+    from vdyn.estimator.model import NativeModel, rk4
 
     return rk4(NativeModel(p), x, v, xd_o, dt, substeps)

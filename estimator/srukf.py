@@ -19,13 +19,20 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from estimator.adaptive import NoiseAdapter
-from estimator.model import PredictionModel, rk4
-from estimator.params import EstimatorConfig
-from estimator.sigma_points import (
-    Array, SigmaWeights, cholupdate, merwe_weights, sigma_points, solve_lower, solve_lower_t, tria,
-    weighted_update)
+from vdyn.estimator.adaptive import NoiseAdapter
+from vdyn.estimator.model import PredictionModel, rk4
+from vdyn.estimator.params import EstimatorConfig
+from vdyn.estimator.sigma_points import (
+    Array,
+    SigmaWeights,
+    cholupdate,
+    merwe_weights,
+    sigma_points,
+    solve_lower,
+    solve_lower_t,
+    tria,
+    weighted_update,
+)
 
 N_X = 5
 
@@ -81,7 +88,7 @@ class SRUKF:
        15. <nu^2>, <s> <- smoothed nu_k^2, s_k = sum_i Wc_i (Y_ik - y^_k)^2 + R_k
 
     Lambda = diag(lambda_k) is the innovation-based adaptive measurement noise of
-    :mod:`estimator.adaptive` (Mehra 1972, Sage & Husa 1969): lambda_k = clip(<nu_k^2> /
+    :mod:`vdyn.estimator.adaptive` (Mehra 1972, Sage & Husa 1969): lambda_k = clip(<nu_k^2> /
     (kappa <s_k>), 1, lambda_max) from the means before this update; it de-weights a channel
     whose innovations have long been far larger than predicted (model mismatch: a rolling
     body). ``adaptive_r_max = 1`` gives Lambda = I, the plain SR-UKF.

@@ -26,12 +26,12 @@ from typing import Any
 
 import cantools
 import numpy as np
+from vdyn.gateway.codec import DEFAULT_DBC, Codec, bus_load
+from vdyn.gateway.logio import open_writer, read_log
+from vdyn.gateway.processor import FrameProcessor
+from vdyn.gateway.replay import default_jobs, replay, replay_parallel
+from vdyn.gateway.synthetic import generate
 
-from gateway.codec import DEFAULT_DBC, Codec, bus_load
-from gateway.logio import open_writer, read_log
-from gateway.processor import FrameProcessor
-from gateway.replay import default_jobs, replay, replay_parallel
-from gateway.synthetic import generate
 from vdyn.config import Config
 
 

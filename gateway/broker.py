@@ -1,4 +1,4 @@
-"""``vdyn broker``: a virtual CAN bus shared between processes on this machine (DESIGN.md §7).
+"""``vdyn broker``: a virtual CAN bus shared between processes on this machine (docs/design.md §7).
 
 The kernels that build and test vdyn have no SocketCAN, so multi-process bus tests run over
 python-can-remote: a websocket server that opens python-can's ``virtual`` interface once per
@@ -57,7 +57,7 @@ def url_of(server: Any) -> str:
 def run(args: argparse.Namespace) -> int:
     server = make_server(args.port, args.channel)
     if args.priority:                  # before any thread starts: they all inherit it
-        from gateway.rt import apply_realtime
+        from vdyn.gateway.rt import apply_realtime
         apply_realtime(priority=args.priority)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):

@@ -30,8 +30,8 @@ from enum import IntEnum
 
 import can
 from e2e.p01 import e2e_p01_check
+from vdyn.gateway.codec import COUNTER_MODULO, Codec, MessageLayout
 
-from gateway.codec import COUNTER_MODULO, Codec, MessageLayout
 from vdyn.config import ChecksConfig
 
 #: signals of sensors that always move (noise at least): candidates for stuck-at detection

@@ -1,6 +1,6 @@
 """The bus contract in code: DBC layouts, encode/decode, AUTOSAR E2E Profile 1, bus load.
 
-The DBC (``dbc/vdyn.dbc``, DESIGN.md section 2) is loaded once with cantools in strict mode and
+The DBC (``dbc/vdyn.dbc``, docs/design.md §2) is loaded once with cantools in strict mode and
 checked against the contract (``CRC`` in byte 0, ``Counter`` in the low nibble of byte 1, a
 ``GenMsgCycleTime``, little-endian signals). From it every message gets a precomputed bit layout,
 so a frame decodes with one ``int.from_bytes`` and a shift/mask per signal (cantools'
@@ -20,6 +20,7 @@ import math
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from functools import lru_cache
+from importlib import resources
 from pathlib import Path
 
 import can
@@ -28,7 +29,8 @@ from e2e.p01 import e2e_p01_check, e2e_p01_protect
 
 from vdyn.errors import DbcError, GatewayError
 
-DEFAULT_DBC = Path(__file__).resolve().parent.parent / "dbc" / "vdyn.dbc"
+# package data of vdyn.dbc (the repository's dbc/ folder), inside the wheel
+DEFAULT_DBC = Path(str(resources.files("vdyn.dbc") / "vdyn.dbc"))
 COUNTER_MODULO = 15  # Profile 1: counter 0..14, 15 is invalid
 E2E_SIGNALS = ("CRC", "Counter")
 
@@ -288,7 +290,7 @@ class Codec:
 
     def decode(self, msg: can.Message) -> dict[str, float]:
         """All signals of a frame by name (``CRC`` and ``Counter`` as ints); no checks beyond
-        the identifier and length: see :mod:`gateway.checks` for the input checks."""
+        the identifier and length: see :mod:`vdyn.gateway.checks` for the input checks."""
         layout = self.by_id.get(msg.arbitration_id)
         if layout is None:
             raise DbcError(f"{self.path}: no message with identifier 0x{msg.arbitration_id:x}")

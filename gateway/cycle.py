@@ -44,10 +44,10 @@ from collections import Counter
 from dataclasses import dataclass, field
 
 import can
+from vdyn.estimator.params import CORNERS
+from vdyn.gateway.checks import FrameStatus, MessageChecker
+from vdyn.gateway.codec import Codec
 
-from estimator.params import CORNERS
-from gateway.checks import FrameStatus, MessageChecker
-from gateway.codec import Codec
 from vdyn.config import ChecksConfig
 from vdyn.errors import ConfigError
 

@@ -21,11 +21,11 @@ import time
 from typing import Any
 
 import can
+from vdyn.gateway import rt
+from vdyn.gateway.busio import BUS_ERRORS, check_can, close_bus, open_bus
+from vdyn.gateway.notify import Notifier
+from vdyn.gateway.publisher import NullPublisher, Publisher, ZenohPublisher
 
-from gateway import rt
-from gateway.busio import BUS_ERRORS, check_can, close_bus, open_bus
-from gateway.notify import Notifier
-from gateway.publisher import NullPublisher, Publisher, ZenohPublisher
 from vdyn.config import Config, load_config
 from vdyn.errors import ConfigError
 
@@ -39,7 +39,7 @@ class Gateway:
                  notifier: Notifier | None = None) -> None:
         self.config, self.gw = config, config.gateway
         if processor is None:
-            from gateway.processor import FrameProcessor
+            from vdyn.gateway.processor import FrameProcessor
             processor = FrameProcessor(config)
         self.proc = processor
         self.pub = publisher or (ZenohPublisher(config.zenoh) if config.zenoh.enabled

@@ -24,8 +24,8 @@ from pathlib import Path
 from typing import Protocol
 
 import can
+from vdyn.gateway.codec import fast_message
 
-from gateway.codec import fast_message
 from vdyn.errors import LogFormatError
 
 READ_SUFFIXES = (".asc", ".blf", ".csv", ".db", ".log", ".mf4", ".trc")

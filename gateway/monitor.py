@@ -1,4 +1,4 @@
-"""``vdyn monitor``: a live terminal dashboard of the Zenoh keys of DESIGN.md §6.
+"""``vdyn monitor``: a live terminal dashboard of the Zenoh keys of docs/design.md §6.
 
 It connects to the gateway's Zenoh endpoint (``--connect``, default: the first ``listen``
 endpoint of ``--config`` or ``tcp/127.0.0.1:7447``), subscribes to ``<prefix>/wheel/*/state``
@@ -19,8 +19,9 @@ import time
 from collections import deque
 from typing import Any
 
-from estimator.params import CORNERS
-from gateway.publisher import STATUS_NAMES, zenoh_config
+from vdyn.estimator.params import CORNERS
+from vdyn.gateway.publisher import STATUS_NAMES, zenoh_config
+
 from vdyn.config import ZenohConfig, load_config
 
 SPARK = "▁▂▃▄▅▆▇█"

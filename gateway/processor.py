@@ -10,13 +10,13 @@ A deterministic step over the timestamped frame stream, in opendbc's ``CANParser
 cycle, the filters); ``process`` advances it in place and returns it (copying a numba bank every
 4 ms would cost more than the filters). Same initial state + same frames + same ``now`` -> same
 results, whatever the batching of the frames. :class:`FrameProcessor` wraps the pair for the
-shells (BRIEF interface 3). Cycle formation is in :mod:`gateway.cycle`, checks in
-:mod:`gateway.checks`.
+shells (docs/design.md §1). Cycle formation is in :mod:`vdyn.gateway.cycle`, checks in
+:mod:`vdyn.gateway.checks`.
 
 Per closed cycle (:func:`estimate`):
 
 1. body acceleration at each corner from the IMU: the z component of the paper's eq. 4,
-   Delta zdd_b = alpha_v x r_bw + omega_v x (omega_v x r_bw), in DESIGN.md section 3 axes::
+   Delta zdd_b = alpha_v x r_bw + omega_v x (omega_v x r_bw), in docs/design.md §3 axes::
 
        zdd_i = zdd_imu + (y_i - y_imu) phidd - (x_i - x_imu) thetadd
 
@@ -47,14 +47,13 @@ from enum import IntEnum
 
 import can
 import numpy as np
+from vdyn.estimator.bank import EstimatorBank
+from vdyn.estimator.model import PredictionModel
+from vdyn.gateway.codec import Codec, fast_message
+from vdyn.gateway.cycle import IMU, OBSTACLE, SPEED, WHEEL, Assembler, Cycle
 
-from estimator.bank import EstimatorBank
-from estimator.model import PredictionModel
-from gateway.codec import Codec, fast_message
-from gateway.cycle import IMU, OBSTACLE, SPEED, WHEEL, Assembler, Cycle
 from vdyn.config import Config
 from vdyn.errors import ConfigError, DbcError
-
 
 CORNER_MESSAGES = ("VDYN_FL", "VDYN_FR", "VDYN_RL", "VDYN_RR")
 
@@ -128,7 +127,7 @@ class ProcessorState:
 
 def default_backend() -> str:
     """"numba" when the compiled kernels are installed, else "numpy" (same results)."""
-    return "numba" if importlib.util.find_spec("estimator.kernels") else "numpy"
+    return "numba" if importlib.util.find_spec("vdyn.estimator.kernels") else "numpy"
 
 
 def new_state(config: Config, backend: str | None = None,
@@ -221,7 +220,7 @@ def _measurements(state: ProcessorState, cyc: Cycle):
             state.rate_prev = None
         if ok_az:
             phidd, thetadd = state.rate_acc
-            acc_b = [az + ly * phidd - lx * thetadd  # zdd_i, eq. 4 (z), DESIGN.md sec. 3
+            acc_b = [az + ly * phidd - lx * thetadd  # zdd_i, eq. 4 (z), docs/design.md §3
                      for lx, ly in zip(state.lever_x, state.lever_y, strict=True)]
         imu_ok = ok_az and ok_p and ok_q
         if not imu_ok:
@@ -372,7 +371,7 @@ def _encode(state: ProcessorState, prep: Prepared, out: tuple, status: list[int]
     return frames
 
 
-# --- the shell-facing wrapper (BRIEF interface 3) ---------------------------------------------
+# --- the shell-facing wrapper (docs/design.md §1) ---------------------------------------------
 
 class FrameProcessor:
     """``proc = FrameProcessor(config)``; ``proc.warm_up()``;

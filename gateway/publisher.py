@@ -1,4 +1,4 @@
-"""Monitoring over Zenoh (DESIGN.md §6), off the CAN critical section.
+"""Monitoring over Zenoh (docs/design.md §6), off the CAN critical section.
 
 Keys under ``key_prefix``:
 
@@ -31,8 +31,8 @@ from collections.abc import Mapping, Sequence
 from typing import Any, Protocol
 
 import numpy as np
+from vdyn.estimator.params import CORNERS
 
-from estimator.params import CORNERS
 from vdyn.config import ZenohConfig
 
 log = logging.getLogger(__name__)

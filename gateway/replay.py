@@ -1,6 +1,6 @@
 """``vdyn replay INPUT -o OUTPUT [--config FILE] [--all]``: the frame processor over a log.
 
-The same :class:`~gateway.processor.FrameProcessor` as the live service, fed from a file in
+The same :class:`~vdyn.gateway.processor.FrameProcessor` as the live service, fed from a file in
 chunks, as fast as it goes. ``now`` is the newest frame's time and the latency 0, so the output
 depends on nothing but the log and the configuration: two runs are bit-identical. At the end the
 open cycle is processed (:meth:`FrameProcessor.flush`). Output frames carry their cycle's
@@ -21,9 +21,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import can
+from vdyn.gateway.logio import open_writer, read_log
+from vdyn.gateway.processor import FrameProcessor, finish, new_state, prepare
 
-from gateway.logio import open_writer, read_log
-from gateway.processor import FrameProcessor, finish, new_state, prepare
 from vdyn.config import Config, load_config
 from vdyn.errors import LogFormatError, VdynError
 
@@ -130,9 +130,10 @@ BATCH = 512  # cycles per message between the two processes
 
 def _assemble(input_path: str, config: Config, conn) -> None:
     """Child process: read the log, check the frames, form the cycles (the processor's
-    :class:`~gateway.cycle.Assembler`, exactly as :func:`~gateway.processor.process` drives
-    it), :func:`~gateway.processor.prepare` them and send them in order; then the counters, or
-    the error. The parent finishes them (:func:`~gateway.processor.finish`: bank, frames)."""
+    :class:`~vdyn.gateway.cycle.Assembler`, exactly as :func:`~vdyn.gateway.processor.process`
+    drives
+    it), :func:`~vdyn.gateway.processor.prepare` them and send them in order; then the counters, or
+    the error. The parent finishes them (:func:`~vdyn.gateway.processor.finish`: bank, frames)."""
     gc.disable()  # a short-lived process of short-lived objects (see _no_cyclic_gc)
     try:
         state = new_state(config, backend="numpy")  # the bank is not stepped here

@@ -37,7 +37,7 @@ def single_thread_env(env: dict[str, str] | None = None) -> dict[str, str]:
 def skip_scipy_linalg() -> bool:
     """Keep scipy.linalg out of this process (True when it was not loaded yet). numba loads
     scipy.linalg's BLAS/LAPACK bindings when its CPU target starts, for ``np.linalg`` in
-    nopython mode; the kernels (``estimator.kernels``) call none and the service imports no
+    nopython mode; the kernels (``vdyn.estimator.kernels``) call none and the service imports no
     scipy, so the bindings are ~13 MB of RSS for nothing. numba treats the missing module as
     "no linear algebra" (``numba.np.linalg.ensure_blas`` would raise at compile time if a kernel
     ever used it, and the tests compile every kernel in such a process)."""

@@ -1,9 +1,9 @@
 """A small synthetic sensor stream for the bus tests and ``vdyn bench`` (not the simulated world).
 
-Four quarter cars (:mod:`estimator.quarter_car`, RK4 at the sample time) driven by a smooth
+Four quarter cars (:mod:`vdyn.estimator.quarter_car`, RK4 at the sample time) driven by a smooth
 random road (a sum of sines, seeded); the rear wheels see the front road ``wheelbase / v`` later
 and left equals right, so the corner motions are those of a rigid body in heave and pitch and
-the IMU signals are consistent with them (DESIGN.md section 3)::
+the IMU signals are consistent with them (docs/design.md §3)::
 
     zdd_F = zdd - x_F thetadd,  zdd_R = zdd - x_R thetadd   ->  zdd, thetadd at the IMU
 
@@ -17,11 +17,10 @@ from dataclasses import dataclass
 
 import can
 import numpy as np
-
-from estimator import quarter_car as qc
-from estimator.model import NativeModel, rk4
-from estimator.params import Geometry, VehicleParams
-from gateway.codec import Codec
+from vdyn.estimator import quarter_car as qc
+from vdyn.estimator.model import NativeModel, rk4
+from vdyn.estimator.params import Geometry, VehicleParams
+from vdyn.gateway.codec import Codec
 
 WHEELS = ("WHEEL_FL", "WHEEL_FR", "WHEEL_RL", "WHEEL_RR")
 

@@ -15,10 +15,10 @@ from typing import Any
 
 # name -> "module:function"; order is the order of the output
 SECTIONS: dict[str, str] = {
-    "estimator": "estimator.benchmark:run",
-    "bus": "gateway.benchmark:run",
-    "fmu": "estimator.fmu.benchmark:run",
-    "gateway": "hil.live_bench:run",
+    "estimator": "vdyn.estimator.benchmark:run",
+    "bus": "vdyn.gateway.benchmark:run",
+    "fmu": "vdyn.estimator.fmu.benchmark:run",
+    "gateway": "vdyn.hil.live_bench:run",
 }
 
 

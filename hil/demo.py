@@ -27,7 +27,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from gateway.rt import proc_usage, single_thread_env
+from vdyn.gateway.rt import proc_usage, single_thread_env
+
 from vdyn.errors import HilError
 
 VDYN = [sys.executable, "-m", "vdyn"]
@@ -181,7 +182,7 @@ class Lab:
 
 
 def demo(scenario: str, duration: float, monitor: bool) -> tuple[dict[str, Any], dict[str, Any]]:
-    from hil.rig import print_report
+    from vdyn.hil.rig import print_report
     with tempfile.TemporaryDirectory(prefix="vdyn-demo-") as tmp, Lab(Path(tmp)) as lab:
         print(f"vdyn demo: broker {lab.start_broker()}", file=sys.stderr, flush=True)
         lab.write_config()

@@ -1,6 +1,7 @@
 """``vdyn eval``: the paper's Tables 2 and 4 on the simulated world, next to the paper's numbers.
 
-Table 2 (paper section 5): EKF and SR-UKF with the initial Q ("ini": :data:`hil.tune.INITIAL_Q`,
+Table 2 (paper section 5): EKF and SR-UKF with the initial Q
+("ini": :data:`vdyn.hil.tune.INITIAL_Q`,
 the value the tuning starts from) and the tuned Q ("opt": ``hil/data/tuned_<kind>.toml``, written
 by ``vdyn tune``; not re-tuned here). R^2 (eq. 15) of body velocity, wheel velocity and tire force
 on a stochastic road (:data:`ROAD`) and of the tire force on the four-post sine sweep
@@ -21,9 +22,10 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from hil import runner
-from hil.simulate import SimRun, simulate
-from hil.tune import DATA, INITIAL_Q
+from vdyn.hil import runner
+from vdyn.hil.simulate import SimRun, simulate
+from vdyn.hil.tune import DATA, INITIAL_Q
+
 from vdyn.config import Config, load_config
 from vdyn.errors import HilError
 
@@ -145,7 +147,7 @@ def run_command(args: argparse.Namespace) -> int:
     t2 = table2(config, args.duration, rep, keep)
     t4 = table4(config, args.duration, rep, keep)
     if args.plots:
-        from hil import plots
+        from vdyn.hil import plots
 
         paths = plots.write_all(Path(args.plots), keep)
         print(f"vdyn eval: plots -> {', '.join(str(p) for p in paths)}", file=sys.stderr)

@@ -26,10 +26,10 @@ from pathlib import Path
 from typing import Any
 
 import can
+from vdyn.gateway.rt import apply_realtime
+from vdyn.hil.demo import Lab
+from vdyn.hil.rig import drive
 
-from gateway.rt import apply_realtime
-from hil.demo import Lab
-from hil.rig import drive
 from vdyn.config import load_config
 
 SCENARIO = "iso-b-20"
@@ -38,7 +38,7 @@ TARGETS = {"p99_us": 500.0, "max_us": 2000.0, "cpu_percent": 10.0, "rss_mb": 200
 
 def _baseline_us(config: Any, sim: Any, cycles: int = 500) -> float:
     """Offline FrameProcessor time per cycle on the first ``cycles`` cycles (warm)."""
-    from gateway.processor import FrameProcessor
+    from vdyn.gateway.processor import FrameProcessor
     proc = FrameProcessor(config)
     proc.warm_up()
     frames = [m for c in sim.cycle_frames[:cycles] for m in c]
@@ -51,7 +51,7 @@ def _baseline_us(config: Any, sim: Any, cycles: int = 500) -> float:
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     duration = 5.0 if getattr(args, "quick", False) else 20.0
-    from hil.simulate import simulate
+    from vdyn.hil.simulate import simulate
     with tempfile.TemporaryDirectory(prefix="vdyn-bench-") as tmp, \
             Lab(Path(tmp), prefix="vdyn/bench") as lab:
         lab.start_broker()

@@ -1,7 +1,7 @@
 """The truth of the simulated world: a full-vehicle vertical model and the paper's quarter car.
 
 **Full vehicle** (stands for the paper's multi-body model, section 3.1): a rigid body (heave z,
-roll phi, pitch theta; ISO 8855, DESIGN.md section 3) on four corner suspensions at the
+roll phi, pitch theta; ISO 8855, docs/design.md §3) on four corner suspensions at the
 wheelbase/track positions, each of higher fidelity than the observer's model:
 
 - transmission ratio i(s) = i_a + i_b s + i_c s^3 (s = x_w - x_b, compression positive) whose
@@ -31,8 +31,8 @@ from dataclasses import dataclass, field, replace
 import numba
 import numpy as np
 from numpy.typing import NDArray
+from vdyn.estimator.params import GRAVITY, Geometry, VehicleParams
 
-from estimator.params import GRAVITY, Geometry, VehicleParams
 from vdyn.errors import HilError
 
 Array = NDArray[np.float64]
@@ -156,7 +156,7 @@ def pack(p: PlantParams) -> Packed:
 
 @numba.njit(cache=True)
 def _map(v: float, xp: Array, fp: Array) -> float:
-    """Damper map: linear interpolation, end segments extended (DESIGN.md section 3)."""
+    """Damper map: linear interpolation, end segments extended (docs/design.md §3)."""
     n = xp.size
     if v <= xp[1]:
         j = 0
@@ -296,7 +296,7 @@ class PlantRun:
 
     @property
     def damper_deflection(self) -> Array:
-        """z_d = i_wb (x_b - x_w) with the true ratio (DESIGN.md section 2, eq. 11)."""
+        """z_d = i_wb (x_b - x_w) with the true ratio (docs/design.md §2, eq. 11)."""
         return self.ratio * (self.body_pos - self.wheel_pos)
 
 
@@ -318,7 +318,8 @@ def initial_state(p: PlantParams, road0: Array) -> Array:
 
 def simulate_plant(p: PlantParams, road: object, duration: float, sample_time: float = 0.004,
                    x0: Array | None = None) -> PlantRun:
-    """Run the plant over ``road`` (a :class:`hil.roads.RoadInput` or ``RigInput``: anything with
+    """Run the plant over ``road`` (a :class:`vdyn.hil.roads.RoadInput` or ``RigInput``: anything
+    with
     ``at(t) -> (height, velocity)`` of shape (len(t), 4)) for ``duration`` s, from ``x0``
     (layout of ``N_STATE``; default :func:`initial_state` on the road)."""
     n = int(round(duration / sample_time)) + 1

@@ -1,6 +1,6 @@
 """``vdyn rig SCENARIO --config FILE``: the simulated vehicle on a live bus, in real time.
 
-The scenario is simulated first (``hil.simulate``), then replayed on the bus of ``[can]``
+The scenario is simulated first (``vdyn.hil.simulate``), then replayed on the bus of ``[can]``
 (``remote`` over ``vdyn broker``, ``socketcan``/``vcan0``, ...): the frames of cycle k go out at
 the absolute deadline ``t0 + k * 4 ms`` (``time.sleep`` to a monotonic deadline, never a relative
 sleep, so there is no drift), stamped with the wall clock ``base + t`` (their simulated offsets
@@ -39,10 +39,10 @@ from typing import Any
 
 import can
 import numpy as np
+from vdyn.estimator.params import CORNERS
+from vdyn.gateway.codec import Codec
+from vdyn.hil.metrics import r2
 
-from estimator.params import CORNERS
-from gateway.codec import Codec
-from hil.metrics import r2
 from vdyn.config import load_config
 from vdyn.errors import HilError
 
@@ -145,7 +145,7 @@ def play(bus: can.BusABC, cycles: Sequence[Sequence[can.Message]], dt: float,
                                                 is_extended_id=False, data=f.data))
                for f in frames] for frames in cycles]      # built before the clock starts
     t0 = time.monotonic() + lead
-    base = time.time() + lead
+    base = time.time() + lead  # noqa: TID251 (frames carry wall-clock stamps, as a logger's do)
     for k, frames in enumerate(copies):
         deadline = t0 + k * dt
         delay = deadline - time.monotonic()
@@ -164,11 +164,11 @@ def run_rig(scenario: str, config_path: str | None, duration: float, seed: int |
     """Simulate ``scenario``, drive it on the bus of the config, score the answers;
     ``priority``: SCHED_FIFO for the real-time part when permitted."""
     config = load_config(config_path)
-    from hil.simulate import simulate
+    from vdyn.hil.simulate import simulate
     sim = simulate(scenario, duration, config, seed)
     bus = can.Bus(**dict(config.can))
     if priority:
-        from gateway.rt import apply_realtime
+        from vdyn.gateway.rt import apply_realtime
         apply_realtime(priority=priority)          # the receiver thread inherits it
     try:
         return {"scenario": scenario, **drive(bus, sim, config.estimator.sample_time, skip)}

@@ -1,12 +1,12 @@
 """Run the observers over a simulated run and score them against the truth (paper eq. 15).
 
-Two paths give the estimates of a :class:`~hil.simulate.SimRun`:
+Two paths give the estimates of a :class:`~vdyn.hil.simulate.SimRun`:
 
 - :func:`run_processor`: the frames through ``gateway.processor.FrameProcessor`` -- the path a
   user's log takes in ``vdyn replay`` (decode, E2E and input checks, cycle assembly, lever-arm
   body acceleration, the bank). ``vdyn eval`` uses it.
 - :func:`run_bank`: the sensor values straight into ``estimator.bank.EstimatorBank``, formed
-  the way the processor forms them (:func:`hil.sensors.corner_body_accel`, speed held from the
+  the way the processor forms them (:func:`vdyn.hil.sensors.corner_body_accel`, speed held from the
   20 ms VEHICLE_SPEED). No codec, so it is faster and does not quantise: ``vdyn tune`` uses it,
   and a test checks both paths give nearly the same R^2.
 
@@ -19,10 +19,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
+from vdyn.hil.metrics import r2_corners
+from vdyn.hil.sensors import SPEED_EVERY, corner_body_accel
+from vdyn.hil.simulate import SimRun
 
-from hil.metrics import r2_corners
-from hil.sensors import SPEED_EVERY, corner_body_accel
-from hil.simulate import SimRun
 from vdyn.config import Config
 
 Array = NDArray[np.float64]
@@ -56,7 +56,7 @@ def estimator_config(config: Config, kind: str | None = None,
 
 def make_bank(config: Config, backend: str = "numba"):
     """An EstimatorBank for the config, numba when the compiled kernels are available."""
-    from estimator.bank import EstimatorBank
+    from vdyn.estimator.bank import EstimatorBank
 
     try:
         bank = EstimatorBank(config.estimator, config.corners, backend=backend)
@@ -94,7 +94,7 @@ def run_bank(run: SimRun, config: Config, backend: str = "numba") -> Estimates:
 def run_processor(run: SimRun, config: Config) -> Estimates:
     """Feed the run's frames through the frame processor; estimates bound to the cycles by
     their timestamps (cycle k = the one stamped near t_k). Cycles without output hold 0."""
-    from gateway.processor import FrameProcessor
+    from vdyn.gateway.processor import FrameProcessor
 
     proc = FrameProcessor(config)
     proc.warm_up()

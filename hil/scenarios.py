@@ -16,7 +16,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from hil.roads import Obstacle
+from vdyn.hil.roads import Obstacle
+
 from vdyn.errors import HilError
 
 

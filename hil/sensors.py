@@ -1,4 +1,4 @@
-"""The simulated vehicle's sensors and the frames they send (DESIGN.md section 2), with faults.
+"""The simulated vehicle's sensors and the frames they send (docs/design.md §2), with faults.
 
 :func:`measure` turns a plant run into sensor values (noise from the ``[sensors]`` table, which is
 the *real* sensor noise -- the estimator's ``measurement_noise`` is larger because it also covers
@@ -28,9 +28,9 @@ from dataclasses import dataclass, field
 import can
 import numpy as np
 from numpy.typing import NDArray
+from vdyn.estimator.params import CORNERS, Geometry
+from vdyn.hil.plant import PlantRun
 
-from estimator.params import CORNERS, Geometry
-from hil.plant import PlantRun
 from vdyn.config import SensorConfig
 from vdyn.errors import HilError
 
@@ -64,7 +64,7 @@ def measure(run: PlantRun, geometry: Geometry, speed: float, sensors: SensorConf
             rng: np.random.Generator, obstacle_vel: Array | None = None,
             quarter: bool = False) -> SensorValues:
     """Sensor readings of a plant run. The IMU sits at ``geometry.imu_position``: its vertical
-    acceleration is heave + y roll_acc - x pitch_acc (DESIGN.md section 3, small angles); on the
+    acceleration is heave + y roll_acc - x pitch_acc (docs/design.md §3, small angles); on the
     quarter-car plant (no body rotation) it reads the FL body acceleration."""
     n = run.t.size
     x_imu, y_imu = geometry.imu_position[0], geometry.imu_position[1]
@@ -200,7 +200,7 @@ def build_frames(sv: SensorValues, sensors: SensorConfig, rng: np.random.Generat
     """All frames in time order and the frames of each 4 ms cycle (by timestamp: cycle k holds
     the frames stamped in [t_k, t_k+1); a late frame lands in a later cycle)."""
     if codec is None:
-        from gateway.codec import Codec
+        from vdyn.gateway.codec import Codec
 
         codec = Codec()
     senders: dict[str, _Sender] = {}

@@ -24,12 +24,12 @@ from pathlib import Path
 import can
 import numpy as np
 from numpy.typing import NDArray
+from vdyn.estimator.params import CORNERS
+from vdyn.hil import roads
+from vdyn.hil.plant import FULL, QUARTER, PlantParams, PlantRun, simulate_plant
+from vdyn.hil.scenarios import Scenario, get, list_scenarios
+from vdyn.hil.sensors import Fault, SensorValues, build_frames, measure
 
-from estimator.params import CORNERS
-from hil import roads
-from hil.plant import FULL, QUARTER, PlantParams, PlantRun, simulate_plant
-from hil.scenarios import Scenario, get, list_scenarios
-from hil.sensors import Fault, SensorValues, build_frames, measure
 from vdyn.config import Config, load_config
 from vdyn.errors import HilError
 
@@ -117,7 +117,8 @@ def preview(excitation: roads.RoadInput | roads.RigInput, t: Array, setup: int,
             sample_time: float = 0.004) -> Array | None:
     """The OBSTACLE frame's xd_o for the paper's setups 1-3 (None: no obstacle sender): the mean
     obstacle velocity over the sample interval that ends at the frame's sampling instant
-    (README "Bus" and "Simulated world"), exact in setup 1, scaled by 0.5 in setup 2, also 50 ms late in setup 3."""
+    (README "Bus" and "Simulated world"), exact in setup 1, scaled by 0.5 in setup 2, also 50 ms
+    late in setup 3."""
     if setup == 0:
         return None
     if setup == 1:

@@ -14,7 +14,7 @@ not fitted to one road or one car; :data:`HELD_OUT` are scenarios/seeds never us
 
 The optimiser is scipy's ``differential_evolution`` (bounded, log-space), started from the
 initial values, with candidates evaluated in parallel worker processes (spawn context), then a
-short bounded Nelder-Mead polish. The estimators run through :func:`hil.runner.run_bank`.
+short bounded Nelder-Mead polish. The estimators run through :func:`vdyn.hil.runner.run_bank`.
 """
 
 from __future__ import annotations
@@ -27,17 +27,18 @@ import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
 from scipy import optimize
+from vdyn.hil import runner
+from vdyn.hil.simulate import SimRun, simulate
 
-from hil import runner
-from hil.simulate import SimRun, simulate
 from vdyn.config import Config, load_config
 from vdyn.errors import HilError
 
-DATA = Path(__file__).resolve().parent / "data"
+DATA = Path(str(resources.files("vdyn.hil.data")))  # package data: the tuned Q
 # the Q the tuning starts from ("ini" of Table 2): the estimator's first default
 INITIAL_Q = (1e-5, 4e-3, 1e-5, 4e-2, 5e-4)
 LOG_BOUNDS = ((-7.0, -2.0), (-6.0, 0.0), (-7.0, -2.0), (-5.0, 0.5), (-7.0, 0.0))
@@ -188,7 +189,7 @@ def _cases(names: Sequence[str] | None, duration: float | None) -> tuple[Case, .
     if not names:
         cases = TUNING_MIX
     else:
-        from hil.scenarios import get
+        from vdyn.hil.scenarios import get
 
         for n in names:
             get(n)  # unknown names fail here, naming the known ones

@@ -1,7 +1,8 @@
 """Helpers for the live (multi-process) tests of the gateway and the rig.
 
 Test modules import the helpers with ``from live_conftest import free_port, ...`` (tests/ is put
-on sys.path by tests/conftest.py, which also provides the ``procs`` fixture). Every process is started through :class:`Processes`, which stops each child **by PID** (SIGTERM,
+on sys.path by tests/conftest.py, which also provides the ``procs`` fixture). Every process is
+started through :class:`Processes`, which stops each child **by PID** (SIGTERM,
 then SIGKILL) at teardown, also when the test fails. The bus between processes is the
 python-can-remote broker (``vdyn broker``) on 127.0.0.1, or SocketCAN ``vcan0`` when
 ``VDYN_TEST_CAN=socketcan`` and the interface exists.
@@ -43,7 +44,7 @@ def require_bus() -> None:
 
 
 def child_env() -> dict[str, str]:
-    from gateway.rt import single_thread_env
+    from vdyn.gateway.rt import single_thread_env
     env = single_thread_env()
     env["PYTHONUNBUFFERED"] = "1"
     return env

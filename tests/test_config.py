@@ -1,8 +1,8 @@
-"""The configuration contract (DESIGN.md section 4): defaults, overrides, errors naming the key."""
+"""The configuration contract (docs/design.md §4): defaults, overrides, errors naming the key."""
 
 import pytest
+from vdyn.estimator.params import VehicleParams
 
-from estimator.params import VehicleParams
 from vdyn.config import config_from_dict, load_config
 from vdyn.errors import ConfigError
 

@@ -1,11 +1,12 @@
-"""The README's configuration reference lists every key of every table (DESIGN.md section 4:
+"""The README's configuration reference lists every key of every table (docs/design.md §4:
 every key has a documented default)."""
 
 import dataclasses
 import re
 from pathlib import Path
 
-from estimator.params import EstimatorConfig, Geometry, VehicleParams
+from vdyn.estimator.params import EstimatorConfig, Geometry, VehicleParams
+
 from vdyn.config import DEFAULT_CAN, ChecksConfig, GatewayConfig, SensorConfig, ZenohConfig
 
 README = Path(__file__).resolve().parents[1] / "README.md"

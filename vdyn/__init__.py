@@ -1,7 +1,19 @@
 """vdyn: model-based vertical dynamics estimation per wheel, served over CAN and Zenoh.
 
-The distribution holds four packages: ``vdyn`` (command line, configuration, errors),
-``estimator`` (the numerics), ``gateway`` (bus and service) and ``hil`` (the simulated world).
+One import root with four layers, each importing only those below it (``tests/test_layers.py``)::
+
+    vdyn.cli, vdyn.hil          the command and the simulated world
+    vdyn.gateway                bus, codec, frame processor, service
+    vdyn.config                 the configuration file
+    vdyn.estimator              the numerics (model, filters, bank, FMU)
+    vdyn.errors                 the exception tree
+
+``vdyn.dbc`` holds the bus contract (``vdyn.dbc``) as package data.
 """
 
-__version__ = "0.1.0"
+from importlib.metadata import PackageNotFoundError, version
+
+try:
+    __version__ = version("vdyn")
+except PackageNotFoundError:  # a source tree on sys.path, not installed
+    __version__ = "0+unknown"

@@ -1,4 +1,4 @@
-"""One TOML file configures vdyn (DESIGN.md section 4).
+"""One TOML file configures vdyn (docs/design.md §4).
 
 Each table is a frozen dataclass; every key has a default, so a file holds only what it changes.
 :func:`load_config` reads the file as a list of ``_load_*`` steps; an unknown key, a wrong type
@@ -21,13 +21,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from estimator.params import CORNERS, EstimatorConfig, Geometry, VehicleParams
 from vdyn.errors import ConfigError
+from vdyn.estimator.params import CORNERS, EstimatorConfig, Geometry, VehicleParams
 
 
 @dataclass(frozen=True)
 class ZenohConfig:
-    """Monitoring over Zenoh (DESIGN.md section 6). Scouting is always off: endpoints are
+    """Monitoring over Zenoh (docs/design.md §6). Scouting is always off: endpoints are
     explicit, and the defaults stay on loopback."""
 
     enabled: bool = True

@@ -44,7 +44,7 @@ class GatewayError(VdynError):
 
 
 class DbcError(GatewayError):
-    """The DBC file does not satisfy the bus contract (DESIGN.md section 2)."""
+    """The DBC file does not satisfy the bus contract (docs/design.md §2)."""
 
 
 class LogFormatError(GatewayError):

@@ -5,12 +5,13 @@ replaces the native model of the SR-UKF: RK4, sigma points, health rules and the
 same; only the right-hand side and the outputs come from the FMU. Selected by
 ``[estimator] model = "fmu"`` and ``fmu = PATH`` (relative to the configuration file).
 
-- :mod:`~estimator.fmu.contract`: the variable names such an FMU must have;
-- :mod:`~estimator.fmu.loader`: :func:`open_fmu`, the checks at load (-> ``FmuError``);
-- :mod:`~estimator.fmu.model`: :class:`FmuModel`, the ``PredictionModel`` on FMPy's low-level API;
-- :mod:`~estimator.fmu.build`: the shipped quarter car (``src/*.c``) built into an FMU
+- :mod:`~vdyn.estimator.fmu.contract`: the variable names such an FMU must have;
+- :mod:`~vdyn.estimator.fmu.loader`: :func:`open_fmu`, the checks at load (-> ``FmuError``);
+- :mod:`~vdyn.estimator.fmu.model`: :class:`FmuModel`, the ``PredictionModel`` on FMPy's
+  low-level API;
+- :mod:`~vdyn.estimator.fmu.build`: the shipped quarter car (``src/*.c``) built into an FMU
   (``vdyn fmu build -o PATH``);
-- :mod:`~estimator.fmu.benchmark`: ``vdyn bench --only fmu``.
+- :mod:`~vdyn.estimator.fmu.benchmark`: ``vdyn bench --only fmu``.
 
 Example
 -------
@@ -24,7 +25,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from estimator.params import CORNERS, VehicleParams
+from vdyn.estimator.params import CORNERS, VehicleParams
 
 
 def resolve_path(fmu: str, source: str | None = None) -> Path:
@@ -38,8 +39,8 @@ def resolve_path(fmu: str, source: str | None = None) -> Path:
 
 def open_models(path: str | Path, corners: Sequence[VehicleParams]) -> list[Any]:
     """One :class:`FmuModel` per corner (instance names FL FR RL RR) of the FMU at ``path``."""
-    from estimator.fmu.loader import open_fmu
-    from estimator.fmu.model import FmuModel
+    from vdyn.estimator.fmu.loader import open_fmu
+    from vdyn.estimator.fmu.model import FmuModel
 
     spec = open_fmu(path)
     if spec.once_per_process and len(corners) > 1:

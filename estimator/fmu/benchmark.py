@@ -20,9 +20,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from estimator import quarter_car as qc
-from estimator.params import CORNERS, EstimatorConfig, VehicleParams
+from vdyn.estimator import quarter_car as qc
+from vdyn.estimator.params import CORNERS, EstimatorConfig, VehicleParams
 
 T_S = 0.004
 SPEED = 15.0
@@ -100,10 +99,10 @@ def _model_call_us(model: Any, n: int) -> float:
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """The ``fmu_srukf`` section: cycle µs (median, p99) and ratios to the native banks."""
-    from estimator.bank import EstimatorBank
-    from estimator.fmu import open_models
-    from estimator.fmu.build import build_fmu
-    from estimator.model import NativeModel
+    from vdyn.estimator.bank import EstimatorBank
+    from vdyn.estimator.fmu import open_models
+    from vdyn.estimator.fmu.build import build_fmu
+    from vdyn.estimator.model import NativeModel
 
     limit_blas_threads()
     n = 300 if getattr(args, "quick", False) else 3000

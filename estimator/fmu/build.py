@@ -14,17 +14,19 @@ import subprocess
 import tempfile
 import uuid
 import zipfile
+from importlib import resources
 from pathlib import Path
 from string import Template
 
 import fmpy
+from vdyn.estimator.fmu import contract as C
+from vdyn.estimator.params import VehicleParams
 
-from estimator.fmu import contract as C
-from estimator.params import VehicleParams
 from vdyn import __version__
 from vdyn.errors import FmuError
 
-SRC = Path(__file__).parent / "src"
+# package data (src/*.c, *.h, *.xml, QuarterCar.mo), inside the wheel
+SRC = Path(str(resources.files("vdyn.estimator.fmu") / "src"))
 MODEL_SOURCES = ("quarter_car.h", "quarter_car.c")
 WRAPPERS = {2: "fmi2_quarter_car.c", 3: "fmi3_quarter_car.c"}
 HEADERS = {2: ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"),
@@ -162,7 +164,7 @@ def build_fmu(output: str | Path, fmi_version: int = 2,
     if fmi_version == 2:
         xml = model_description_fmi2(_GUID_SLOT, state_order=state_order)
     else:
-        from estimator.fmu.build3 import model_description_fmi3
+        from vdyn.estimator.fmu.build3 import model_description_fmi3
         xml = model_description_fmi3(_GUID_SLOT, state_order=state_order)
     guid = _guid(fmi_version, xml)
     xml = xml.replace(_GUID_SLOT, guid)

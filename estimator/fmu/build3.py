@@ -1,16 +1,17 @@
 """``modelDescription.xml`` of the FMI 3.0 Model Exchange build (``vdyn fmu build --fmi-version
 3``). The variables are those of the FMI 2.0 build (the same value references, see
 ``src/quarter_car.h``), plus the independent variable ``time``; the damper map is two Float64
-arrays of :data:`~estimator.fmu.contract.MAX_POINTS` elements instead of scalars.
+arrays of :data:`~vdyn.estimator.fmu.contract.MAX_POINTS` elements instead of scalars.
 """
 
 from __future__ import annotations
 
 from string import Template
 
-from estimator.fmu import contract as C
-from estimator.fmu.build import DEFAULT_ORDER, SRC, UNITS_SI, unit_xml
-from estimator.params import VehicleParams
+from vdyn.estimator.fmu import contract as C
+from vdyn.estimator.fmu.build import DEFAULT_ORDER, SRC, UNITS_SI, unit_xml
+from vdyn.estimator.params import VehicleParams
+
 from vdyn import __version__
 
 VR_TIME = 1000

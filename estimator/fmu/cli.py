@@ -7,7 +7,7 @@ import sys
 
 
 def _build(args: argparse.Namespace) -> int:
-    from estimator.fmu.build import build_fmu
+    from vdyn.estimator.fmu.build import build_fmu
 
     path = build_fmu(args.output, fmi_version=args.fmi_version)
     print(f"vdyn fmu build: wrote {path} (FMI {args.fmi_version}.0 Model Exchange)",
@@ -16,7 +16,7 @@ def _build(args: argparse.Namespace) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
-    from estimator.fmu.loader import open_fmu
+    from vdyn.estimator.fmu.loader import open_fmu
 
     spec = open_fmu(args.fmu)
     print(f"{spec.path}: FMI {spec.fmi_version} Model Exchange, model identifier "

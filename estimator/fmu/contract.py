@@ -16,7 +16,7 @@ name                      meaning (paper symbol), unit                FMI role
 ``acc_b acc_w z_d``       the measurements of eq. 11: body and wheel   output
                           acceleration, m/s^2; damper deflection, m
 ``tire_force``            total vertical tire force incl. the static   output
-                          load, N (DESIGN.md section 3)
+                          load, N (docs/design.md §3)
 ``body_mass`` ...         the ``[vehicle]`` keys (:data:`PARAMETERS`)  parameter
 ``n_points``              used points of the damper map                Integer parameter
 ``damper_velocity[k]``    damper map points k = 1..N (FMI 2 scalar     parameter
@@ -29,7 +29,7 @@ the damper arrays) may be anything >= the number of points in the ``[vehicle]`` 
 
 from __future__ import annotations
 
-from estimator.quarter_car import MEASUREMENT_NAMES, STATE_NAMES
+from vdyn.estimator.quarter_car import MEASUREMENT_NAMES, STATE_NAMES
 
 STATES: tuple[str, ...] = STATE_NAMES                        # x_b, xd_b, x_w, xd_w, x_g
 DERIVATIVES: tuple[str, ...] = tuple(f"der({s})" for s in STATES)

@@ -1,6 +1,7 @@
-"""An EKF on a :class:`~estimator.model.PredictionModel` (an FMU): Jacobians by differences.
+"""An EKF on a :class:`~vdyn.estimator.model.PredictionModel` (an FMU): Jacobians by differences.
 
-The paper's EKF (section 4.2, :class:`estimator.ekf.EKF`) needs the analytic Jacobians of its own
+The paper's EKF (section 4.2, :class:`vdyn.estimator.ekf.EKF`) needs the analytic Jacobians of its
+own
 simplified model (the damper as a fictitious input, no friction). An FMU is a black box, so this
 EKF linearises the model it is given, the full nonlinear quarter car of section 4.1, numerically:
 the transition Jacobian is the central difference of the RK4 step itself, and the measurement
@@ -15,13 +16,12 @@ The paper, sections 4.1 (model), 4.2 (EKF); D. Simon, "Optimal State Estimation"
 from __future__ import annotations
 
 import numpy as np
-
-from estimator.adaptive import NoiseAdapter
-from estimator.ekf import LinearisedUpdate
-from estimator.model import PredictionModel, rk4
-from estimator.params import EstimatorConfig
-from estimator.quarter_car import N_X, Array
-from estimator.srukf import initial_factor
+from vdyn.estimator.adaptive import NoiseAdapter
+from vdyn.estimator.ekf import LinearisedUpdate
+from vdyn.estimator.model import PredictionModel, rk4
+from vdyn.estimator.params import EstimatorConfig
+from vdyn.estimator.quarter_car import N_X, Array
+from vdyn.estimator.srukf import initial_factor
 
 REL_STEP = 1e-6  # difference step per state: REL_STEP * max(|x_j|, SCALE_j)
 SCALE = np.array([0.01, 0.1, 0.01, 0.1, 0.01])  # m, m/s, m, m/s, m: typical magnitudes
@@ -51,7 +51,7 @@ class ModelEKF(LinearisedUpdate):
 
     Attributes
     ----------
-    x, P, S_x (derived), nis, dof, ok : as :class:`estimator.ekf.EKF`.
+    x, P, S_x (derived), nis, dof, ok : as :class:`vdyn.estimator.ekf.EKF`.
 
     Notes
     -----

@@ -1,4 +1,4 @@
-"""The per-row FMI calls of :class:`~estimator.fmu.model.FmuModel` in one compiled loop.
+"""The per-row FMI calls of :class:`~vdyn.estimator.fmu.model.FmuModel` in one compiled loop.
 
 ctypes costs ~0.8 µs per foreign call, i.e. ~20 µs for the 2 x 11 calls of one sigma-point
 stack. Here numba calls the FMU's functions through their addresses (an LLVM ``inttoptr`` +

@@ -1,4 +1,4 @@
-"""Open an FMU and check it against the variable contract (:mod:`estimator.fmu.contract`).
+"""Open an FMU and check it against the variable contract (:mod:`vdyn.estimator.fmu.contract`).
 
 This is the one place of ``estimator/`` that reads a file. :func:`open_fmu` runs the checks as a
 list of ``_check_*`` steps and raises :class:`~vdyn.errors.FmuError` naming the file and what is
@@ -21,8 +21,8 @@ from typing import Any
 
 import fmpy
 from fmpy.model_description import ModelDescription, ModelVariable, read_model_description
+from vdyn.estimator.fmu import contract as C
 
-from estimator.fmu import contract as C
 from vdyn.errors import FmuError
 
 REAL_TYPES = ("Real", "Float64")

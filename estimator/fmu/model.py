@@ -2,10 +2,10 @@
 evaluates the continuous-time right-hand side and the outputs through FMI Model Exchange.
 
 One :class:`FmuModel` is one FMU instance = one corner. FMPy instantiates and initialises it
-(parameters from the corner's :class:`~estimator.params.VehicleParams`); the per-call path then
+(parameters from the corner's :class:`~vdyn.estimator.params.VehicleParams`); the per-call path then
 bypasses FMPy's wrappers: the FMI functions are called by address, with the value references
 and the input buffer preallocated and the sigma points' rows passed by address, in a numba loop
-(:mod:`estimator.fmu.fastcall`) or, as the reference, a ctypes loop::
+(:mod:`vdyn.estimator.fmu.fastcall`) or, as the reference, a ctypes loop::
 
     per call:   SetReal(v, xd_o)                                 (only when they changed)
     per row:    SetContinuousStates(x_i); GetDerivatives(dx_i)   (derivatives)
@@ -24,17 +24,21 @@ from typing import Any
 import numpy as np
 from fmpy import calloc, free
 from fmpy.fmi2 import (
-    FMU2Model, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+    FMU2Model,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
+from vdyn.estimator.fmu import contract as C
+from vdyn.estimator.fmu.loader import FmuSpec
+from vdyn.estimator.params import VehicleParams
+from vdyn.estimator.quarter_car import N_X, Array
 
-from estimator.fmu import contract as C
-from estimator.fmu.loader import FmuSpec
-from estimator.params import VehicleParams
-from estimator.quarter_car import N_X, Array
 from vdyn.errors import FmuError
 
 try:
-    from estimator.fmu.fastcall import eval_rows
+    from vdyn.estimator.fmu.fastcall import eval_rows
 except ImportError:  # numba missing: the ctypes loop does the same
     eval_rows = None  # type: ignore[assignment]
 
@@ -88,13 +92,13 @@ class FmuModel:
     Parameters
     ----------
     spec : FmuSpec
-        A checked FMU (:func:`estimator.fmu.loader.open_fmu`).
+        A checked FMU (:func:`vdyn.estimator.fmu.loader.open_fmu`).
     params : VehicleParams
         Set as the FMU's parameters before initialisation (the ``[vehicle]`` table).
     instance_name : str
         The FMI instance name (the corner, e.g. "FL").
     compiled : bool
-        Run the per-row FMI calls in the numba loop of :mod:`estimator.fmu.fastcall` (default;
+        Run the per-row FMI calls in the numba loop of :mod:`vdyn.estimator.fmu.fastcall` (default;
         ~5x less overhead); False keeps the ctypes reference loop. Same results.
     """
 
@@ -136,7 +140,7 @@ class FmuModel:
                 fmu.enterContinuousTimeMode()
                 self._bind2(fmu)
             else:
-                from estimator.fmu.model3 import instantiate3
+                from vdyn.estimator.fmu.model3 import instantiate3
 
                 fmu = instantiate3(self)
         except Exception as err:  # fmpy raises plain Exception / FMICallException

@@ -1,4 +1,5 @@
-"""FMI 3.0 Model Exchange set-up of :class:`~estimator.fmu.model.FmuModel` (FMPy's FMU3Model for
+"""FMI 3.0 Model Exchange set-up of :class:`~vdyn.estimator.fmu.model.FmuModel` (FMPy's
+FMU3Model for
 instantiation and initialisation, then the same raw per-call path as FMI 2)."""
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ _N = ctypes.c_size_t
 def instantiate3(model: Any) -> FMU3Model:
     """Instantiate, set the parameters, initialise and bind the raw FMI 3 functions of
     ``model`` (an FmuModel); returns FMPy's FMU3Model."""
-    from estimator.fmu.model import _raw
+    from vdyn.estimator.fmu.model import _raw
 
     s = model.spec
     fmu = FMU3Model(guid=s.guid, unzipDirectory=str(s.unzipdir),

@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from estimator import quarter_car as qc
-from estimator.params import EstimatorConfig, VehicleParams
+from vdyn.estimator import quarter_car as qc
+from vdyn.estimator.params import EstimatorConfig, VehicleParams
 
 
 def _linear_corner(v: float = 15.0) -> tuple[VehicleParams, np.ndarray, np.ndarray]:
@@ -63,7 +62,7 @@ def corner_run():
 @pytest.fixture(scope="session")
 def compiled_kernels():
     """Compile (or load from the numba cache) the bank kernels once for the session."""
-    from estimator.bank import EstimatorBank
+    from vdyn.estimator.bank import EstimatorBank
 
     for kind in ("srukf", "ekf"):
         bank = EstimatorBank(EstimatorConfig(kind=kind), [VehicleParams()] * 4, backend="numba")

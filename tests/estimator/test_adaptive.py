@@ -5,12 +5,12 @@ mismatch the plain filter resets on, the compiled kernels carry and clear the sa
 import numpy as np
 import pytest
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+from vdyn.estimator import quarter_car as qc
+from vdyn.estimator.bank import EstimatorBank
+from vdyn.estimator.model import NativeModel, rk4
+from vdyn.estimator.params import EstimatorConfig, VehicleParams
+from vdyn.estimator.srukf import SRUKF
 
-from estimator import quarter_car as qc
-from estimator.bank import EstimatorBank
-from estimator.model import NativeModel, rk4
-from estimator.params import EstimatorConfig, VehicleParams
-from estimator.srukf import SRUKF
 from vdyn.config import config_from_dict
 from vdyn.errors import ConfigError
 
@@ -148,7 +148,7 @@ def test_consistent_data_leaves_the_filter_untouched(corner_run):
     _, Y, _, R = corner_run
     a = SRUKF(NativeModel(P), EstimatorConfig(adaptive_r_channels=(False, True, True)))
     b = SRUKF(NativeModel(P), EstimatorConfig(adaptive_r_max=1.0))
-    for y, o in zip(Y, R):
+    for y, o in zip(Y, R, strict=False):
         a.step(y, np.ones(3, bool), 20.0, o)
         b.step(y, np.ones(3, bool), 20.0, o)
         assert np.array_equal(a.x, b.x) and np.array_equal(a.S_x, b.S_x)
@@ -175,7 +175,7 @@ def test_compiled_means_equal_numpy_and_reset_clears_them(kind, compiled_kernels
 def test_model_ekf_equals_the_kalman_filter_with_the_r_schedule(linear_corner):
     """ModelEKF (the FMU path's EKF) on a linear corner: the hand-written KF of eq. 6/11 with
     lambda recomputed from its own innovations (s_k = (C P C^T)_kk + R_k)."""
-    from estimator.fmu.ekf import ModelEKF
+    from vdyn.estimator.fmu.ekf import ModelEKF
 
     p, A, Cm = linear_corner(V)
     hA = DT * A

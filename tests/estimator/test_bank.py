@@ -5,12 +5,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
+from vdyn.estimator import quarter_car as qc
+from vdyn.estimator.bank import EstimatorBank
+from vdyn.estimator.model import NativeModel
+from vdyn.estimator.params import EstimatorConfig, VehicleParams
+from vdyn.estimator.srukf import SRUKF
 
-from estimator import quarter_car as qc
-from estimator.bank import EstimatorBank
-from estimator.model import NativeModel
-from estimator.params import EstimatorConfig, VehicleParams
-from estimator.srukf import SRUKF
 from vdyn.errors import EstimatorError, FmuError
 
 KINDS = ("srukf", "srukf_xo", "ekf")
@@ -54,7 +54,7 @@ def test_backends_agree_over_a_run(kind, corner_run, compiled_kernels):
                VehicleParams(transmission_slope=0.0)]
     a = drive(EstimatorBank(EstimatorConfig(kind=kind), corners, "numpy"), Y, R, 130)
     b = drive(EstimatorBank(EstimatorConfig(kind=kind), corners, "numba"), Y, R, 130)
-    for oa, ob in zip(a, b):
+    for oa, ob in zip(a, b, strict=False):
         np.testing.assert_allclose(oa.x, ob.x, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(oa.tire_force, ob.tire_force, rtol=1e-12)
         np.testing.assert_array_equal(oa.converged, ob.converged)
@@ -83,7 +83,7 @@ def test_srukf_xo_without_obstacle_is_the_srukf(backend, corner_run, compiled_ke
               Y, zeros, 20)
     b = drive(EstimatorBank(EstimatorConfig(kind="srukf_xo"), [VehicleParams()] * 4, backend),
               Y, zeros, 20)
-    for oa, ob in zip(a, b):
+    for oa, ob in zip(a, b, strict=False):
         np.testing.assert_array_equal(oa.x, ob.x)
         np.testing.assert_array_equal(oa.std, ob.std)
 
@@ -124,7 +124,7 @@ def test_a_fault_in_one_corner_leaves_the_others_bit_identical(kind, backend, co
 
     clean = drive(EstimatorBank(cfg, [VehicleParams()] * 4, backend), Y, R, 48)
     dirty = drive(EstimatorBank(cfg, [VehicleParams()] * 4, backend), Y, R, 48, fault)
-    for k, (a, b) in enumerate(zip(clean, dirty)):
+    for k, (a, b) in enumerate(zip(clean, dirty, strict=False)):
         for c in (0, 1, 3):
             for f in ("x", "std", "tire_force", "nis", "reset", "converged"):
                 assert np.array_equal(getattr(a, f)[c], getattr(b, f)[c]), (k, c, f)
@@ -137,7 +137,7 @@ def test_models_force_the_numpy_path_and_ekf_runs_on_them():
     assert bank.backend == "numpy"
     ekf = EstimatorBank(EstimatorConfig(kind="ekf"), [VehicleParams()] * 4, models=models)
     assert ekf.backend == "numpy"
-    from estimator.fmu.ekf import ModelEKF
+    from vdyn.estimator.fmu.ekf import ModelEKF
 
     single = ModelEKF(NativeModel(VehicleParams()), EstimatorConfig(kind="ekf"))
     rng = np.random.default_rng(3)

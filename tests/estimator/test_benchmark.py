@@ -3,7 +3,7 @@ belongs to ``vdyn bench``)."""
 
 import argparse
 
-from estimator import benchmark
+from vdyn.estimator import benchmark
 
 
 def test_quick_bench_reports_cycles_and_ratios(compiled_kernels):

@@ -6,11 +6,10 @@ import pytest
 from filterpy.kalman import KalmanFilter
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from estimator import quarter_car as qc
-from estimator.ekf import EKF, DamperInput
-from estimator.jacobians import f_ekf, h_ekf, jac_f, jac_h, rk4_with_jacobian
-from estimator.params import EstimatorConfig, VehicleParams
+from vdyn.estimator import quarter_car as qc
+from vdyn.estimator.ekf import EKF, DamperInput
+from vdyn.estimator.jacobians import f_ekf, h_ekf, jac_f, jac_h, rk4_with_jacobian
+from vdyn.estimator.params import EstimatorConfig, VehicleParams
 
 P = VehicleParams(transmission_slope=2.0)  # a strong i_b so its terms matter
 P_LIN = VehicleParams(transmission_slope=0.0, friction_force=0.0)
@@ -90,7 +89,7 @@ def test_ekf_on_linear_model_equals_kalman_filter(corner_run):
     f = EKF(P_LIN, cfg)
     oracle_input = DamperInput(P_LIN, dt)
     worst = 0.0
-    for y, o in zip(Y[:500], R[:500]):
+    for y, o in zip(Y[:500], R[:500], strict=False):
         u = oracle_input.update(y[2], True)
         f.step(y, np.ones(3, bool), v, o)
         kf.predict(u=np.array([u, o]))
@@ -125,7 +124,7 @@ def test_ekf_measurement_subsets_equal_reduced_kalman_update(corner_run):
     f = EKF(P_LIN, cfg)
     oracle_input = DamperInput(P_LIN, dt)
     rng = np.random.default_rng(7)
-    for y, o in zip(Y[:300], R[:300]):
+    for y, o in zip(Y[:300], R[:300], strict=False):
         valid = rng.random(3) < 0.6
         idx = np.flatnonzero(valid)
         u = oracle_input.update(y[2], bool(valid[2]))
@@ -143,7 +142,7 @@ def test_ekf_tracks_the_quarter_car(corner_run):
     X, Y, F, R = corner_run
     f = EKF(VehicleParams(), EstimatorConfig(kind="ekf"))
     est = []
-    for y, o in zip(Y, R):
+    for y, o in zip(Y, R, strict=False):
         f.step(y, np.ones(3, bool), 20.0, o)
         est.append(f.x.copy())
     est = np.array(est)[100:]

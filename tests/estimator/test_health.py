@@ -3,11 +3,10 @@ legitimate curb strike; the converged flag."""
 
 import numpy as np
 import pytest
-
-from estimator import health as hl
-from estimator import quarter_car as qc
-from estimator.bank import EstimatorBank
-from estimator.params import EstimatorConfig, VehicleParams
+from vdyn.estimator import health as hl
+from vdyn.estimator import quarter_car as qc
+from vdyn.estimator.bank import EstimatorBank
+from vdyn.estimator.params import EstimatorConfig, VehicleParams
 
 KINDS = ("srukf", "ekf")
 BACKENDS = ("numpy", "numba")

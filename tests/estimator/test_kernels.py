@@ -6,10 +6,9 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
-from estimator import quarter_car as qc
-from estimator.bank import EstimatorBank
-from estimator.params import EstimatorConfig, VehicleParams
+from vdyn.estimator import quarter_car as qc
+from vdyn.estimator.bank import EstimatorBank
+from vdyn.estimator.params import EstimatorConfig, VehicleParams
 
 CORNERS = [VehicleParams(), VehicleParams(body_mass=230.0, transmission_slope=1.5),
            VehicleParams(damper_velocity=(-0.6, 0.0, 0.3), damper_force=(-900.0, 0.0, 400.0)),

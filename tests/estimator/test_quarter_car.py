@@ -3,9 +3,8 @@
 import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
-
-from estimator import quarter_car as qc
-from estimator.params import GRAVITY, VehicleParams
+from vdyn.estimator import quarter_car as qc
+from vdyn.estimator.params import GRAVITY, VehicleParams
 
 P = VehicleParams()
 

@@ -7,9 +7,8 @@ is raised from the shipped default (tuning Q for the simulated vehicle is ``vdyn
 
 import numpy as np
 import pytest
-
-from estimator.bank import EstimatorBank
-from estimator.params import EstimatorConfig, VehicleParams
+from vdyn.estimator.bank import EstimatorBank
+from vdyn.estimator.params import EstimatorConfig, VehicleParams
 
 
 def r2(y, yhat):
@@ -23,7 +22,7 @@ def test_estimates_explain_the_signals(kind, corner_run, compiled_kernels):
     bank = EstimatorBank(cfg, [VehicleParams()] * 4, "numba")
     est = np.array([(o.body_vel[0], o.wheel_vel[0], o.tire_force[0]) for o in (
         bank.step(np.tile(y, (4, 1)), np.ones((4, 3), bool), 20.0, np.full(4, r))
-        for y, r in zip(Y, R))])
+        for y, r in zip(Y, R, strict=False))])
     s = slice(100, None)  # after convergence
     scores = [r2(X[s, 1], est[s, 0]), r2(X[s, 3], est[s, 1]), r2(F[s], est[s, 2])]
     assert min(scores) > 0.7, scores

@@ -5,9 +5,16 @@ import pytest
 from filterpy.kalman import MerweScaledSigmaPoints
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from vdyn.estimator.sigma_points import (
+    cholupdate,
+    merwe_weights,
+    sigma_points,
+    solve_lower,
+    solve_lower_t,
+    tria,
+    weighted_update,
+)
 
-from estimator.sigma_points import (
-    cholupdate, merwe_weights, sigma_points, solve_lower, solve_lower_t, tria, weighted_update)
 from vdyn.errors import ConfigError
 
 

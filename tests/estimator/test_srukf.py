@@ -12,11 +12,10 @@ import numpy as np
 import pytest
 from filterpy.kalman import KalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
 from filterpy.kalman.unscented_transform import unscented_transform
-
-from estimator import quarter_car as qc
-from estimator.model import NativeModel, rk4
-from estimator.params import EstimatorConfig, VehicleParams
-from estimator.srukf import SRUKF
+from vdyn.estimator import quarter_car as qc
+from vdyn.estimator.model import NativeModel, rk4
+from vdyn.estimator.params import EstimatorConfig, VehicleParams
+from vdyn.estimator.srukf import SRUKF
 
 P_LIN = VehicleParams(transmission_slope=0.0, friction_force=0.0,
                       damper_velocity=(-1.0, 1.0), damper_force=(-1500.0, 1500.0))
@@ -56,7 +55,7 @@ def run_pair(cfg, p, ys, xo, redraw, v=20.0):
     f = SRUKF(NativeModel(p), cfg, redraw=redraw)
     ref = make_filterpy(cfg, p, UnscentedKalmanFilter if redraw else NoRedrawUKF)
     worst = (0.0, 0.0)
-    for y, o in zip(ys, xo):
+    for y, o in zip(ys, xo, strict=False):
         f.step(y, np.ones(3, bool), v, o)
         ref.predict(v=v, xd_o=o)
         ref.update(y, v=v, xd_o=o)
@@ -78,7 +77,7 @@ def test_redraw_matters(corner_run):
     _, Y, _, R = corner_run
     a = SRUKF(NativeModel(VehicleParams()), EstimatorConfig(), redraw=True)
     b = SRUKF(NativeModel(VehicleParams()), EstimatorConfig(), redraw=False)
-    for y, o in zip(Y[:50], R[:50]):
+    for y, o in zip(Y[:50], R[:50], strict=False):
         a.step(y, np.ones(3, bool), 20.0, o)
         b.step(y, np.ones(3, bool), 20.0, o)
     assert np.max(np.abs(a.x - b.x) / np.sqrt(np.diagonal(a.P))) > 1e-3
@@ -91,7 +90,7 @@ def test_measurement_subsets_equal_reduced_ukf(corner_run, mask):
     idx = tuple(k for k in range(3) if mask[k])
     f = SRUKF(NativeModel(VehicleParams()), cfg)
     ref = make_filterpy(cfg, VehicleParams(), idx=idx)
-    for y, o in zip(Y[:150], R[:150]):
+    for y, o in zip(Y[:150], R[:150], strict=False):
         y = y.copy()
         y[~np.array(mask, bool)] = np.nan  # an unused measurement is never read
         f.step(y, np.array(mask, bool), 20.0, o)
@@ -106,7 +105,7 @@ def test_no_measurement_is_predict_only(corner_run):
     f = SRUKF(NativeModel(VehicleParams()), cfg)
     ref = make_filterpy(cfg, VehicleParams())
     _, Y, _, R = corner_run
-    for k, (y, o) in enumerate(zip(Y[:120], R[:120])):
+    for k, (y, o) in enumerate(zip(Y[:120], R[:120], strict=False)):
         valid = np.ones(3, bool) if k % 3 else np.zeros(3, bool)
         nis = f.step(y, valid, 20.0, o)
         ref.predict(v=20.0, xd_o=o)
@@ -145,7 +144,7 @@ def test_srukf_on_linear_model_equals_kalman_filter(corner_run):
     kf.P = cfg.initial_covariance_factor * kf.Q
     kf.x = np.zeros(5)
     f = SRUKF(NativeModel(P_LIN), cfg)
-    for y, o in zip(Y[:500], R[:500]):
+    for y, o in zip(Y[:500], R[:500], strict=False):
         f.step(y, np.ones(3, bool), 20.0, o)
         kf.predict(u=np.array([o]))
         kf.update(y - Dm * o)

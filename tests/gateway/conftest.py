@@ -5,10 +5,10 @@ from __future__ import annotations
 import can
 import numpy as np
 import pytest
+from vdyn.gateway.codec import Codec
+from vdyn.gateway.processor import FrameProcessor
+from vdyn.gateway.synthetic import generate
 
-from gateway.codec import Codec
-from gateway.processor import FrameProcessor
-from gateway.synthetic import generate
 from vdyn.config import Config, config_from_dict
 
 CODEC = Codec()

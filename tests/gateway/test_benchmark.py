@@ -3,7 +3,7 @@
 import argparse
 import math
 
-from gateway.benchmark import run
+from vdyn.gateway.benchmark import run
 
 
 def test_bus_bench_section_reports_its_figures():

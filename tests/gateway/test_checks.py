@@ -4,9 +4,9 @@ from collections import Counter
 
 import can
 import pytest
+from vdyn.gateway.checks import FrameStatus, MessageChecker
+from vdyn.gateway.codec import Codec
 
-from gateway.checks import FrameStatus, MessageChecker
-from gateway.codec import Codec
 from vdyn.config import ChecksConfig
 
 CODEC = Codec()

@@ -2,8 +2,7 @@
 costs one frame; a real step (logs joined, a pause) is followed, forward or back."""
 
 import numpy as np
-
-from gateway.processor import CornerStatus
+from vdyn.gateway.processor import CornerStatus
 
 
 def _payload(results):

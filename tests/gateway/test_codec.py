@@ -7,8 +7,7 @@ import pytest
 from e2e.p01 import E2E_P01_DATAID_BOTH, e2e_p01_check, e2e_p01_protect
 from hypothesis import given
 from hypothesis import strategies as st
-
-from gateway.codec import (
+from vdyn.gateway.codec import (
     DEFAULT_DBC,
     Codec,
     EncodeError,
@@ -16,6 +15,7 @@ from gateway.codec import (
     frame_bits_worst_case,
     load_layouts,
 )
+
 from vdyn.errors import DbcError
 
 CODEC = Codec()

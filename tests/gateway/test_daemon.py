@@ -13,11 +13,11 @@ import time
 import can
 import pytest
 from live_conftest import VDYN, child_env, free_port, wait_for
+from vdyn.gateway.daemon import Gateway
+from vdyn.gateway.notify import Notifier
+from vdyn.gateway.processor import FrameProcessor
+from vdyn.hil.simulate import simulate
 
-from gateway.daemon import Gateway
-from gateway.notify import Notifier
-from gateway.processor import FrameProcessor
-from hil.simulate import simulate
 from vdyn.config import config_from_dict
 
 STATUS_ID = 0x20F
@@ -96,8 +96,8 @@ def test_live_output_equals_offline_processing(sim):
 
 def test_zenoh_that_cannot_open_does_not_stop_the_can_path(sim):
     import zenoh
+    from vdyn.gateway.publisher import zenoh_config
 
-    from gateway.publisher import zenoh_config
     from vdyn.config import ZenohConfig
     port = free_port()
     listen = [f"tcp/127.0.0.1:{port}"]

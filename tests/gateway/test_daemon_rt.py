@@ -12,8 +12,7 @@ import time
 
 import numpy as np
 import pytest
-
-from gateway import rt
+from vdyn.gateway import rt
 
 
 def test_latency_record_matches_numpy_percentiles():
@@ -97,11 +96,11 @@ def test_proc_usage_of_self():
 
 _WITHOUT_LINALG = """
 import json, sys
-from gateway import rt
+from vdyn.gateway import rt
 assert rt.skip_scipy_linalg()
 import dataclasses
-from gateway.processor import FrameProcessor
-from hil.simulate import simulate
+from vdyn.gateway.processor import FrameProcessor
+from vdyn.hil.simulate import simulate
 from vdyn.config import load_config
 out = {}
 for kind in ("srukf", "srukf_xo", "ekf"):
@@ -123,8 +122,9 @@ def test_service_without_scipy_linalg_gives_the_same_frames():
     kernels still compile and give the frames of a process that has it."""
     import dataclasses
 
-    from gateway.processor import FrameProcessor
-    from hil.simulate import simulate
+    from vdyn.gateway.processor import FrameProcessor
+    from vdyn.hil.simulate import simulate
+
     from vdyn.config import load_config
 
     run = subprocess.run([sys.executable, "-c", _WITHOUT_LINALG], capture_output=True,

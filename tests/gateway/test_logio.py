@@ -2,8 +2,7 @@
 
 import can
 import pytest
-
-from gateway.logio import CandumpWriter, read_log
+from vdyn.gateway.logio import CandumpWriter, read_log
 
 
 def _mixed():
@@ -63,7 +62,7 @@ def test_candump_writer_is_byte_identical_to_python_can(tmp_path):
 @pytest.mark.parametrize("t0", [0.0041234, 1702450000.0041234])
 def test_writers_keep_the_clock(tmp_path, suffix, t0):
     """What is written is what can.LogReader reads back, also for logs that start near 0."""
-    from gateway.logio import open_writer
+    from vdyn.gateway.logio import open_writer
 
     path = tmp_path / f"c{suffix}"
     w = open_writer(path)

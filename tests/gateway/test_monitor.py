@@ -9,10 +9,10 @@ from types import SimpleNamespace
 
 import numpy as np
 from live_conftest import VDYN, child_env, free_port
+from vdyn.estimator.params import CORNERS
+from vdyn.gateway.monitor import Snapshot, sparkline
+from vdyn.gateway.publisher import ZenohPublisher
 
-from estimator.params import CORNERS
-from gateway.monitor import Snapshot, sparkline
-from gateway.publisher import ZenohPublisher
 from vdyn.config import ZenohConfig
 
 
@@ -71,8 +71,7 @@ def test_sparkline_and_render():
     assert sparkline([0.0, 1.0]) == "▁█"
     assert sparkline([]) == ""
     from rich.console import Console
-
-    from gateway.monitor import render
+    from vdyn.gateway.monitor import render
     snap = Snapshot()
     console = Console(record=True, width=140, file=open("/dev/null", "w"))
     console.print(render(snap))

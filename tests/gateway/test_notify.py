@@ -6,8 +6,7 @@ import os
 import socket
 
 import pytest
-
-from gateway.notify import Notifier
+from vdyn.gateway.notify import Notifier
 
 
 @pytest.fixture()

@@ -2,8 +2,7 @@
 
 import numpy as np
 import pytest
-
-from gateway.processor import CornerStatus, Mode
+from vdyn.gateway.processor import CornerStatus, Mode
 
 P = 0.004
 
@@ -59,7 +58,7 @@ def test_batching_does_not_change_the_output(bus, clean_run):
 
 
 def test_corner_body_acceleration_uses_roll_and_pitch(bus):
-    """zdd_i = zdd_imu + (y_i - y_imu) phidd - (x_i - x_imu) thetadd (DESIGN.md section 3)."""
+    """zdd_i = zdd_imu + (y_i - y_imu) phidd - (x_i - x_imu) thetadd (docs/design.md §3)."""
     proc = bus.make_processor({"vehicle": {"geometry": {"imu_position": [0.3, 0.1, 0.0]}},
                                "checks": {"rate_filter_tau": 1e-6}})
     seen = []

@@ -7,9 +7,8 @@ import math
 import can
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
-from gateway.codec import Codec
-from gateway.synthetic import generate
+from vdyn.gateway.codec import Codec
+from vdyn.gateway.synthetic import generate
 
 CODEC = Codec()
 BASE = generate(0.8, seed=11).frames

@@ -1,4 +1,4 @@
-"""The Zenoh publisher: DESIGN.md §6 keys and fields, liveliness, non-blocking, failure-safe."""
+"""The Zenoh publisher: docs/design.md §6 keys and fields, liveliness, non-blocking, failure-safe."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import zenoh
 from live_conftest import free_port, wait_for
+from vdyn.estimator.params import CORNERS
+from vdyn.gateway.publisher import ZenohPublisher, state_doc, state_json, zenoh_config
 
-from estimator.params import CORNERS
-from gateway.publisher import ZenohPublisher, state_doc, state_json, zenoh_config
 from vdyn.config import ZenohConfig
 
 STATE_FIELDS = {"t", "body_vel", "wheel_vel", "tire_force", "status", "state", "std"}

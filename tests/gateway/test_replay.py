@@ -9,11 +9,11 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+from vdyn.gateway.codec import Codec
+from vdyn.gateway.logio import open_writer, read_log
+from vdyn.gateway.replay import replay
+from vdyn.gateway.synthetic import generate
 
-from gateway.codec import Codec
-from gateway.logio import open_writer, read_log
-from gateway.replay import replay
-from gateway.synthetic import generate
 from vdyn.cli import main
 from vdyn.config import Config, load_config
 
@@ -161,7 +161,7 @@ def test_cli_exit_code_in_a_real_process(tmp_path):
 
 
 def test_two_process_replay_is_bit_identical_to_one(tmp_path):
-    from gateway.replay import replay_parallel
+    from vdyn.gateway.replay import replay_parallel
 
     a, b = tmp_path / "one.log", tmp_path / "two.log"
     s1 = replay(GOLDEN_IN, a, Config())
@@ -171,7 +171,8 @@ def test_two_process_replay_is_bit_identical_to_one(tmp_path):
 
 
 def test_two_process_replay_reports_bad_logs(tmp_path):
-    from gateway.replay import replay_parallel
+    from vdyn.gateway.replay import replay_parallel
+
     from vdyn.errors import LogFormatError
 
     bad = tmp_path / "bad.asc"
@@ -184,7 +185,8 @@ def test_two_process_replay_reports_bad_logs(tmp_path):
 def test_two_process_replay_config_error(tmp_path, log_in):
     import multiprocessing
 
-    from gateway.replay import replay_parallel
+    from vdyn.gateway.replay import replay_parallel
+
     from vdyn.config import config_from_dict
     from vdyn.errors import ConfigError
 

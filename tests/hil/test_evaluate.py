@@ -4,10 +4,10 @@ import json
 
 import numpy as np
 import pytest
+from vdyn.hil import runner
+from vdyn.hil.evaluate import PAPER_TABLE2, PAPER_TABLE4, tuned_noise
+from vdyn.hil.simulate import simulate
 
-from hil import runner
-from hil.evaluate import PAPER_TABLE2, PAPER_TABLE4, tuned_noise
-from hil.simulate import simulate
 from vdyn.cli import main
 from vdyn.config import load_config
 
@@ -49,7 +49,7 @@ def test_eval_json_shape_on_a_short_run(capsys, tmp_path):
 @pytest.fixture(scope="module")
 def tables():
     """Tables 2 and 4 as `vdyn eval` computes them, on 30 s runs (60 s for Table 2 there)."""
-    from hil.evaluate import Reporter, table2, table4
+    from vdyn.hil.evaluate import Reporter, table2, table4
 
     config = load_config(None)
     rep = Reporter(8, quiet=True)

@@ -1,4 +1,4 @@
-"""HIL: broker + gateway + rig as separate processes on a live bus (DESIGN.md §7).
+"""HIL: broker + gateway + rig as separate processes on a live bus (docs/design.md §7).
 
 Over ``vdyn broker`` on 127.0.0.1, or on SocketCAN ``vcan0`` when ``VDYN_TEST_CAN=socketcan``
 and the interface exists. Every process is stopped by PID at teardown (``hil.demo.Lab``).
@@ -22,10 +22,10 @@ import can
 import numpy as np
 import pytest
 from live_conftest import free_port, require_bus, use_vcan
+from vdyn.hil.demo import Lab
+from vdyn.hil.rig import collect, score
+from vdyn.hil.simulate import simulate
 
-from hil.demo import Lab
-from hil.rig import collect, score
-from hil.simulate import simulate
 from vdyn.config import load_config
 
 pytestmark = pytest.mark.hil
@@ -70,15 +70,15 @@ def _replay_r2(config_path: Path, duration: float) -> dict[str, float]:
     when it is installed, else with the FrameProcessor it runs."""
     config = load_config(config_path)
     sim = simulate(SCENARIO, duration, config)
-    if importlib.util.find_spec("gateway.replay") is not None:
-        from hil.simulate import write_log
+    if importlib.util.find_spec("vdyn.gateway.replay") is not None:
+        from vdyn.hil.simulate import write_log
         log_in, log_out = config_path.with_name("in.log"), config_path.with_name("out.log")
         write_log(sim.frames, log_in)
         subprocess.run([sys.executable, "-m", "vdyn", "replay", str(log_in), "-o", str(log_out),
                         "--config", str(config_path)], check=True, timeout=600)
         frames = list(can.LogReader(str(log_out)))
     else:
-        from gateway.processor import FrameProcessor
+        from vdyn.gateway.processor import FrameProcessor
         proc = FrameProcessor(config)
         frames = [f for m in sim.frames for r in proc.process([m], m.timestamp) for f in r.frames]
     est = collect(frames, 0.0, len(sim.t), config.estimator.sample_time)
@@ -145,7 +145,7 @@ def _probe_cycles(n: int):
 
 def _answered_after(bus: can.BusABC, cycles, timeout: float) -> float | None:
     """Send cycles at 4 ms until a VDYN frame comes back; its monotonic arrival, or None."""
-    t0, base = time.monotonic(), time.time()
+    t0, base = time.monotonic(), time.time()  # noqa: TID251 (the rig's wall-clock base)
     k = 0
     while time.monotonic() - t0 < timeout:
         for m in cycles[k % len(cycles)]:

@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
+from vdyn.hil.metrics import r2, r2_corners, r2_mean, relative_mse, weighted_cost
 
-from hil.metrics import r2, r2_corners, r2_mean, relative_mse, weighted_cost
 from vdyn.errors import HilError
 
 Y = [1.0, 2.0, 3.0, 4.0]  # mean 2.5, sum of squared deviations 5

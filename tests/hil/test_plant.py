@@ -4,9 +4,9 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from vdyn.estimator.params import GRAVITY, Geometry, VehicleParams
+from vdyn.hil import plant as pl
 
-from estimator.params import GRAVITY, Geometry, VehicleParams
-from hil import plant as pl
 from vdyn.errors import HilError
 
 
@@ -28,7 +28,10 @@ def undamped(p: VehicleParams) -> VehicleParams:
                    tire_damping=0.0, transmission_slope=0.0)
 
 
-def params(kind, corner=VehicleParams(), geometry=Geometry(), **kw):
+NOMINAL, NOMINAL_GEOMETRY = VehicleParams(), Geometry()
+
+
+def params(kind, corner=NOMINAL, geometry=NOMINAL_GEOMETRY, **kw):
     return pl.PlantParams(corners=(corner,) * 4, geometry=geometry, kind=kind, **kw)
 
 

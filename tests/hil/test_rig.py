@@ -11,11 +11,10 @@ import subprocess
 import numpy as np
 import pytest
 from live_conftest import VDYN, child_env, free_port, start_broker
-
-from estimator.params import CORNERS
-from gateway.codec import Codec
-from hil.metrics import r2
-from hil.rig import SIGNALS, collect, percentiles, score
+from vdyn.estimator.params import CORNERS
+from vdyn.gateway.codec import Codec
+from vdyn.hil.metrics import r2
+from vdyn.hil.rig import SIGNALS, collect, percentiles, score
 
 DT = 0.004
 
@@ -67,7 +66,7 @@ def test_score_is_r2_over_answered_cycles_after_skip():
     values = {s: truth[s] + 0.3 * rng.normal(size=(n, 4)) for s in SIGNALS}
     status = np.zeros((n, 4), dtype=int)
     status[300:310, 1] = -1                                 # not answered: left out
-    from hil.rig import Estimates
+    from vdyn.hil.rig import Estimates
     est = Estimates(values, status, [], 4 * n, np.zeros(n))
     got = score(truth, t, est, skip=0.2)
     rows = (t >= 0.2) & np.all(status >= 0, axis=1)
@@ -77,7 +76,7 @@ def test_score_is_r2_over_answered_cycles_after_skip():
 
 
 def test_missed_cycles_are_the_services_unanswered_cycles_and_overruns():
-    from hil.rig import deadlines
+    from vdyn.hil.rig import deadlines
 
     late = np.array([0.0, 0.0041, 0.001, 0.0, 0.0])            # the rig stalled one send
     response = np.array([0.001, np.nan, 0.0045, 0.002, 0.001])   # one answer late on the bus

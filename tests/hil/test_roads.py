@@ -5,8 +5,7 @@ import math
 import numpy as np
 import pytest
 from scipy.signal import welch
-
-from hil import roads
+from vdyn.hil import roads
 
 
 def band_ratios(height, dx, psd_fn, lo=0.05, hi=5.0, bands=12):
@@ -98,7 +97,7 @@ def test_preview_moves_the_road_state_by_exactly_the_obstacle_height():
     """Held over each 4 ms prediction step (eq. 12), the setup-1 xd_o adds up to the obstacle's
     height at every sample, also over a curb's short enveloped flank; setups 2 and 3 are that
     scaled by 0.5 and 50 ms late."""
-    from hil.simulate import PREVIEW_DELAY, PREVIEW_SCALE, preview
+    from vdyn.hil.simulate import PREVIEW_DELAY, PREVIEW_SCALE, preview
 
     obs = (roads.Obstacle("curb", 10.0, 0.08, 0.0), roads.Obstacle("pothole", 20.0, 0.05, 0.4))
     ol, orr = roads.obstacle_tracks(obs, -5.0, 40.0)

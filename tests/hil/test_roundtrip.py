@@ -3,12 +3,12 @@
 import can
 import numpy as np
 import pytest
+from vdyn.gateway.codec import Codec
+from vdyn.hil import runner
+from vdyn.hil.evaluate import tuned_noise
+from vdyn.hil.metrics import r2_mean
+from vdyn.hil.simulate import simulate, write_log
 
-from gateway.codec import Codec
-from hil import runner
-from hil.evaluate import tuned_noise
-from hil.metrics import r2_mean
-from hil.simulate import simulate, write_log
 from vdyn.cli import main
 from vdyn.config import load_config
 

@@ -3,11 +3,11 @@
 import can
 import numpy as np
 import pytest
+from vdyn.gateway.codec import Codec
+from vdyn.hil import scenarios
+from vdyn.hil.sensors import Fault
+from vdyn.hil.simulate import load_truth, simulate, write_log, write_truth
 
-from gateway.codec import Codec
-from hil import scenarios
-from hil.sensors import Fault
-from hil.simulate import load_truth, simulate, write_log, write_truth
 from vdyn.cli import main
 from vdyn.errors import HilError
 
@@ -82,7 +82,7 @@ def test_faults_change_exactly_their_frames():
     az = [d["AccelZ"] for t, d in decoded(bad.frames, "BODY_IMU") if 0.4 <= t < 0.6]
     assert len(set(az)) == 1
     rl = [d["Counter"] for t, d in decoded(bad.frames, "WHEEL_RL") if 0.49 <= t < 0.53]
-    assert any(a == b for a, b in zip(rl, rl[1:]))
+    assert any(a == b for a, b in zip(rl, rl[1:], strict=False))
     rr = [t for t, _ in decoded(bad.frames, "WHEEL_RR")]
     assert any(0.706 <= t < 0.711 for t in rr)
     assert [m.timestamp for m in bad.frames] == sorted(m.timestamp for m in bad.frames)
@@ -136,7 +136,8 @@ def test_imu_lever_arm_signs_reconstruct_the_corner_accelerations():
     body acceleration closer to the truth than the plain IMU value (paper eq. 4)."""
     from dataclasses import replace
 
-    from hil.sensors import corner_body_accel
+    from vdyn.hil.sensors import corner_body_accel
+
     from vdyn.config import load_config
 
     base = load_config(None)

@@ -3,8 +3,8 @@
 import json
 
 import pytest
+from vdyn.hil.tune import INITIAL_Q, LOG_BOUNDS, WEIGHTS
 
-from hil.tune import INITIAL_Q, LOG_BOUNDS, WEIGHTS
 from vdyn.cli import main
 from vdyn.config import load_config
 

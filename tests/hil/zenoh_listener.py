@@ -6,7 +6,7 @@ Subscribes (callbacks) to ``PREFIX/wheel/*/state``, ``PREFIX/status`` and the ``
 liveliness token,
 prints ``ready`` once declared, and on SIGTERM undeclares, closes and writes OUT.json:
 per corner the message count, arrival span, rates in whole seconds, samples lacking a field of
-DESIGN.md §6; the status messages (status, bus, time); the liveliness events (kind, time).
+docs/design.md §6; the status messages (status, bus, time); the liveliness events (kind, time).
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ import threading
 import time
 
 import zenoh
+from vdyn.gateway.publisher import zenoh_config
 
-from gateway.publisher import zenoh_config
 from vdyn.config import ZenohConfig
 
 FIELDS = ("t", "body_vel", "wheel_vel", "tire_force", "status")

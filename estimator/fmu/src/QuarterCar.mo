@@ -3,7 +3,7 @@ model QuarterCar
   "Quarter-vehicle model of vdyn (Fleps-Dezasse and Brembeck, sections 3.2 and 4.1) with the variable names of the vdyn FMU contract"
   // Export as FMI 2.0 Model Exchange (see README "Bring your own FMU"):
   //   omc: loadFile("QuarterCar.mo"); buildModelFMU(QuarterCar, version="2.0", fmuType="me");
-  // The same equations as estimator/quarter_car.py and src/quarter_car.c (DESIGN.md section 3).
+  // The same equations as estimator/quarter_car.py and src/quarter_car.c (docs/design.md §3).
   constant Integer max_points = 32 "size of the damper-map arrays";
   parameter Real body_mass(unit="kg") = 197.5 "m_b";
   parameter Real wheel_mass(unit="kg") = 55.8 "m_w";

@@ -1,4 +1,4 @@
-/* The quarter-vehicle model of the paper, eq. 1, 6, 8-12 as cleaned up in DESIGN.md section 3.
+/* The quarter-vehicle model of the paper, eq. 1, 6, 8-12 as cleaned up in docs/design.md §3.
  * Each line follows estimator/quarter_car.py operation by operation, so the FMU and the NumPy
  * model agree to the last bit or two. */
 #include <math.h>

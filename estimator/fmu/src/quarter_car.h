@@ -1,4 +1,4 @@
-/* The quarter-vehicle model of the paper (sections 3.2 and 4.1, DESIGN.md section 3), written
+/* The quarter-vehicle model of the paper (sections 3.2 and 4.1, docs/design.md §3), written
  * the way a Modelica tool exports it: plain C, no FMI types, shared by the FMI 2.0 and FMI 3.0
  * Model Exchange wrappers. estimator/quarter_car.py is the reference it reproduces.
  *
@@ -37,7 +37,7 @@ enum {
     QC_ROAD_BETA
 };
 
-#define QC_GRAVITY 9.80665 /* m/s^2, DESIGN.md section 3 */
+#define QC_GRAVITY 9.80665 /* m/s^2, docs/design.md §3 */
 
 typedef struct {
     double x[QC_NX];       /* continuous states */

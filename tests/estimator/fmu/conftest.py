@@ -7,13 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from estimator import quarter_car as qc
-from estimator.model import NativeModel
-from estimator.params import VehicleParams
-
-from estimator.fmu.benchmark import limit_blas_threads
-from estimator.fmu.build import build_fmu
+from vdyn.estimator import quarter_car as qc
+from vdyn.estimator.fmu.benchmark import limit_blas_threads
+from vdyn.estimator.fmu.build import build_fmu
+from vdyn.estimator.model import NativeModel
+from vdyn.estimator.params import VehicleParams
 
 
 @pytest.fixture(scope="session", autouse=True)

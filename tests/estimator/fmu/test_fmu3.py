@@ -11,15 +11,14 @@ from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from estimator.fmu import contract as C
-from estimator.fmu import open_models
-from estimator.fmu.build import build_fmu
-from estimator.fmu.loader import open_fmu
-from estimator.fmu.model import FmuModel
-from estimator.model import NativeModel
-from estimator.params import EstimatorConfig, VehicleParams
-from estimator.srukf import SRUKF
+from vdyn.estimator.fmu import contract as C
+from vdyn.estimator.fmu import open_models
+from vdyn.estimator.fmu.build import build_fmu
+from vdyn.estimator.fmu.loader import open_fmu
+from vdyn.estimator.fmu.model import FmuModel
+from vdyn.estimator.model import NativeModel
+from vdyn.estimator.params import EstimatorConfig, VehicleParams
+from vdyn.estimator.srukf import SRUKF
 
 SCALE = np.array([0.05, 1.0, 0.05, 3.0, 0.05])
 

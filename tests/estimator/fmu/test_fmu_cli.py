@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 from fmpy.validation import validate_fmu
+from vdyn.estimator.fmu.build import build_fmu
+from vdyn.estimator.fmu.loader import open_fmu
 
-from estimator.fmu.build import build_fmu
-from estimator.fmu.loader import open_fmu
 from vdyn.cli import main
 from vdyn.errors import FmuError
 
@@ -41,7 +41,7 @@ def test_build_refuses_bad_arguments(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_bench_section(capsys: pytest.CaptureFixture[str]) -> None:
-    from estimator.fmu.benchmark import run
+    from vdyn.estimator.fmu.benchmark import run
 
     out = run(argparse.Namespace(quick=True))
     fmu = out["fmu_srukf"]

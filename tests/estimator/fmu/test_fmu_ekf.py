@@ -6,12 +6,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-
-from estimator import quarter_car as qc
-from estimator.fmu import open_models
-from estimator.fmu.ekf import ModelEKF
-from estimator.model import NativeModel
-from estimator.params import EstimatorConfig, VehicleParams
+from vdyn.estimator import quarter_car as qc
+from vdyn.estimator.fmu import open_models
+from vdyn.estimator.fmu.ekf import ModelEKF
+from vdyn.estimator.model import NativeModel
+from vdyn.estimator.params import EstimatorConfig, VehicleParams
 
 T_S = 0.004
 

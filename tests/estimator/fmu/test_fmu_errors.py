@@ -1,5 +1,5 @@
 """Every FMU that cannot serve as the model ends with a clear FmuError naming the file and what
-is wrong (issue 6). The broken FMUs are made from the good one."""
+is wrong. The broken FMUs are made from the good one."""
 
 from __future__ import annotations
 
@@ -9,11 +9,11 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from vdyn.estimator.fmu import load_models
+from vdyn.estimator.fmu.loader import open_fmu
+from vdyn.estimator.fmu.model import FmuModel
+from vdyn.estimator.params import VehicleParams
 
-from estimator.fmu import load_models
-from estimator.fmu.loader import open_fmu
-from estimator.fmu.model import FmuModel
-from estimator.params import VehicleParams
 from vdyn.cli import main
 from vdyn.config import config_from_dict
 from vdyn.errors import FmuError
@@ -192,7 +192,7 @@ def test_a_binary_that_does_not_load(fmu2: Path, tmp_path: Path) -> None:
 
 
 def test_once_per_process_fmu_cannot_serve_four_corners(fmu2: Path, tmp_path: Path) -> None:
-    from estimator.fmu import open_models
+    from vdyn.estimator.fmu import open_models
 
     path = rewrite(fmu2, tmp_path / "once.fmu", xml=lambda s: s.replace(
         "<ModelExchange\n", '<ModelExchange canBeInstantiatedOnlyOncePerProcess="true"\n', 1))

@@ -14,15 +14,14 @@ from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from estimator import quarter_car as qc
-from estimator.fmu import contract as C
-from estimator.fmu import open_models
-from estimator.fmu.build import fmi_headers
-from estimator.fmu.loader import open_fmu
-from estimator.fmu.model import FmuModel
-from estimator.model import NativeModel
-from estimator.params import VehicleParams
+from vdyn.estimator import quarter_car as qc
+from vdyn.estimator.fmu import contract as C
+from vdyn.estimator.fmu import open_models
+from vdyn.estimator.fmu.build import fmi_headers
+from vdyn.estimator.fmu.loader import open_fmu
+from vdyn.estimator.fmu.model import FmuModel
+from vdyn.estimator.model import NativeModel
+from vdyn.estimator.params import VehicleParams
 
 SCALE = np.array([0.05, 1.0, 0.05, 3.0, 0.05])  # typical |x|: m, m/s, m, m/s, m
 
@@ -208,7 +207,7 @@ def test_open_models_gives_one_instance_per_corner(fmu2: Path) -> None:
 def test_foreign_state_order_is_mapped(tmp_path: Path) -> None:
     """A tool may order the states its own way (OpenModelica: alphabetically, x_b x_g x_w xd_b
     xd_w); vdyn maps them by name through ModelStructure/Derivatives."""
-    from estimator.fmu.build import build_fmu
+    from vdyn.estimator.fmu.build import build_fmu
 
     order = tuple(C.STATES.index(s) for s in sorted(C.STATES))
     path = build_fmu(tmp_path / "alpha.fmu", state_order=order)

@@ -7,8 +7,8 @@ from pathlib import Path
 import can
 import pytest
 
-replay_mod = pytest.importorskip("gateway.replay")  # the bus helper's; runs once it lands
-simulate_mod = pytest.importorskip("hil.simulate")
+replay_mod = pytest.importorskip("vdyn.gateway.replay")  # the bus helper's; runs once it lands
+simulate_mod = pytest.importorskip("vdyn.hil.simulate")
 
 from vdyn.cli import main  # noqa: E402
 from vdyn.config import load_config  # noqa: E402
@@ -44,8 +44,8 @@ def test_replay_loads_the_configured_fmu(fmu2: Path, tmp_path: Path,
                                          capsys: pytest.CaptureFixture[str]) -> None:
     """The replay's processor evaluates the FMU (not the native model), and a bad FMU in the
     configuration stops the replay with the FMU's error (exit 2, one line)."""
-    from estimator.fmu.model import FmuModel
-    from gateway.processor import FrameProcessor
+    from vdyn.estimator.fmu.model import FmuModel
+    from vdyn.gateway.processor import FrameProcessor
 
     (tmp_path / "qc.fmu").write_bytes(fmu2.read_bytes())
     good = tmp_path / "good.toml"

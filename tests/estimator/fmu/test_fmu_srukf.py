@@ -1,4 +1,4 @@
-"""The FMU-backed SR-UKF and bank give the native model's estimates (issue 6: <= 1e-9 over
+"""The FMU-backed SR-UKF and bank give the native model's estimates (<= 1e-9 over
 >= 1000 steps of a simulated road)."""
 
 from __future__ import annotations
@@ -7,13 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from vdyn.estimator import quarter_car as qc
+from vdyn.estimator.bank import EstimatorBank
+from vdyn.estimator.fmu import load_models, open_models
+from vdyn.estimator.model import NativeModel
+from vdyn.estimator.params import EstimatorConfig, VehicleParams
+from vdyn.estimator.srukf import SRUKF
 
-from estimator import quarter_car as qc
-from estimator.bank import EstimatorBank
-from estimator.fmu import load_models, open_models
-from estimator.model import NativeModel
-from estimator.params import EstimatorConfig, VehicleParams
-from estimator.srukf import SRUKF
 from vdyn.config import config_from_dict
 
 N_STEPS = 1500
@@ -88,7 +88,8 @@ def test_bank_with_fmu_models_equals_native_bank(fmu2: Path, tmp_path: Path, cor
 def test_config_file_selects_the_fmu_in_the_bank(fmu2: Path, tmp_path: Path) -> None:
     """load_config resolves ``fmu`` against the file's folder; the bank loads the four FMU
     instances itself when given no models (the hook the frame processor relies on)."""
-    from estimator.fmu.model import FmuModel
+    from vdyn.estimator.fmu.model import FmuModel
+
     from vdyn.config import load_config
 
     (tmp_path / "qc.fmu").write_bytes(fmu2.read_bytes())
