@@ -1,12 +1,15 @@
 # vdyn: the two commands of the README.
 #   make demo   broker + gateway + simulated vehicle on this machine
 #   make test   virtualenv, install with test extras, pytest
+# and what CI adds:
+#   make lint         ruff over the tree (rules in pyproject.toml)
+#   make wheel-smoke  the built wheel in a fresh venv, run from outside the checkout
 PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: test demo venv clean bench eval lint
+.PHONY: test demo venv clean bench eval lint wheel-smoke
 
 venv: $(STAMP)
 
@@ -27,6 +30,12 @@ bench: $(STAMP)
 
 eval: $(STAMP)
 	$(VENV)/bin/vdyn eval
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+
+wheel-smoke: $(STAMP)
+	$(PY) .ci/wheel_smoke.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

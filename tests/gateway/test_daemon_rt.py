@@ -43,7 +43,7 @@ def test_empty_record_and_outage_gap():
 
 
 def test_realtime_options_in_a_child_process():
-    code = ("import json, os; from gateway import rt; "
+    code = ("import json, os; from vdyn.gateway import rt; "
             "cpus = sorted(os.sched_getaffinity(0)); "
             "r = rt.apply_realtime((cpus[0],), 10, True); "
             "r['now'] = sorted(os.sched_getaffinity(0)); "
@@ -81,7 +81,7 @@ def test_gc_policy_keeps_collection_off_the_hot_path():
 def test_blas_limited_to_one_thread():
     env = rt.single_thread_env({})
     assert env["OPENBLAS_NUM_THREADS"] == "1" and env["OMP_NUM_THREADS"] == "1"
-    code = ("from gateway import rt; import numpy as np; print(rt.limit_blas_threads()); "
+    code = ("from vdyn.gateway import rt; import numpy as np; print(rt.limit_blas_threads()); "
             "print(np.show_config(mode='dicts')['Build Dependencies']['blas']['name'])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=60, check=True).stdout.split()
