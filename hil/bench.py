@@ -13,12 +13,20 @@ import json
 import sys
 from typing import Any
 
+from vdyn.extras import require
+
 # name -> "module:function"; order is the order of the output
 SECTIONS: dict[str, str] = {
     "estimator": "vdyn.estimator.benchmark:run",
     "bus": "vdyn.gateway.benchmark:run",
     "fmu": "vdyn.estimator.fmu.benchmark:run",
     "gateway": "vdyn.hil.live_bench:run",
+}
+# section -> the optional packages it needs (vdyn.extras names their extras); checked before any
+# section runs, so a missing extra is said at once, not after minutes of measuring
+NEEDS: dict[str, tuple[str, ...]] = {
+    "estimator": ("filterpy",),
+    "gateway": ("can_remote",),
 }
 
 
@@ -30,11 +38,15 @@ def _run_section(name: str, args: argparse.Namespace) -> dict[str, Any]:
 def run(args: argparse.Namespace) -> int:
     names = args.only or list(SECTIONS)
     result: dict[str, Any] = {}
+    unknown = [n for n in names if n not in SECTIONS]
+    if unknown:
+        print(f'vdyn bench: unknown section "{unknown[0]}" (known: {", ".join(SECTIONS)})',
+              file=sys.stderr)
+        return 2
     for name in names:
-        if name not in SECTIONS:
-            print(f'vdyn bench: unknown section "{name}" (known: {", ".join(SECTIONS)})',
-                  file=sys.stderr)
-            return 2
+        for module in NEEDS.get(name, ()):
+            require(module, f"vdyn bench --only {name}" if args.only else "vdyn bench")
+    for name in names:
         print(f"vdyn bench: {name} ...", file=sys.stderr, flush=True)
         result.update(_run_section(name, args))
     if args.json:
