@@ -36,8 +36,8 @@ def run(cmd: list[str], cwd: Path, expect: int = 0, timeout: float = 600.0,
         env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
     t0 = time.monotonic()
     proc = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=timeout, env=env)
-    print(f"  $ {' '.join(map(str, cmd))}  -> {proc.returncode} ({time.monotonic() - t0:.1f} s)",
-          flush=True)
+    shown = " ".join(str(c).splitlines()[0][:60] for c in cmd)
+    print(f"  $ {shown}  -> {proc.returncode} ({time.monotonic() - t0:.1f} s)", flush=True)
     if proc.returncode != expect:
         sys.exit(f"wheel smoke: {cmd} exited {proc.returncode}, expected {expect}\n"
                  f"--- stdout\n{proc.stdout}\n--- stderr\n{proc.stderr}")
