@@ -2,6 +2,7 @@
 #   make demo   broker + gateway + simulated vehicle on this machine
 #   make test   virtualenv, install with test extras, pytest
 # and what CI adds:
+#   make hil          the live multi-process tests (broker, gateway, rig) apart
 #   make lint         ruff over the tree (rules in pyproject.toml)
 #   make wheel-smoke  the built wheel in a fresh venv, run from outside the checkout
 PYTHON ?= python3
@@ -9,7 +10,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: test demo venv clean bench eval lint wheel-smoke
+.PHONY: test hil demo venv clean bench eval lint wheel-smoke
 
 venv: $(STAMP)
 
@@ -19,8 +20,12 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
+# the deterministic suite; the live multi-process tests (marker hil) run apart, in make hil
 test: $(STAMP)
-	$(PY) -m pytest $(PYTEST_ARGS)
+	$(PY) -m pytest -m "not hil" $(PYTEST_ARGS)
+
+hil: $(STAMP)
+	$(PY) -m pytest -m hil $(PYTEST_ARGS)
 
 demo: $(STAMP)
 	$(VENV)/bin/vdyn demo

@@ -34,7 +34,11 @@ Filters (srukf.py, ekf.py, sigma_points.py)::
 
 Modules: ``srukf`` (SR-UKF, SR-UKF_xo), ``ekf`` + ``jacobians`` (EKF), ``sigma_points``
 (weights, QR/cholupdate), ``health`` (reset rules), ``bank`` (:class:`EstimatorBank`, four
-corners), ``kernels`` + ``compiled`` (numba), ``benchmark`` (``vdyn bench``).
+corners), ``kernels`` + ``compiled`` (numba), ``model`` (the PredictionModel, RK4), ``fmu``
+(an FMU as the model), ``benchmark`` (``vdyn bench``) with its input ``stimulus``, ``blas``
+(one BLAS thread).
+
+Imports stay inside the package (and :mod:`vdyn.errors`): no configuration, no shell.
 
 Shapes: one corner's state is ``(5,)``; a bank of corners is ``(n_corner, 5)``, corner axis first.
 Time, when it appears, is float seconds.

@@ -13,12 +13,14 @@ Example
 >>> bank.warm_up()
 >>> out = bank.step(y, valid, speed, xd_o)     # y (4, 3), valid (4, 3), speed, xd_o (4,)
 >>> out.body_vel, out.wheel_vel, out.tire_force, out.reset, out.converged
+>>> bank.close()                               # the FMU instances, when it opened them
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from vdyn.estimator import health as hl
@@ -30,6 +32,9 @@ from vdyn.estimator.sigma_points import Array
 from vdyn.estimator.srukf import SRUKF
 
 from vdyn.errors import EstimatorError, FmuError
+
+if TYPE_CHECKING:
+    from vdyn.estimator.fmu.model import FmuModel
 
 N_CORNER = 4
 BACKENDS = ("numba", "numpy")
@@ -82,10 +87,11 @@ class EstimatorBank:
             raise EstimatorError(f'backend must be "numba" or "numpy", not "{backend}"')
         if len(corners) != N_CORNER:
             raise EstimatorError(f"the bank needs {N_CORNER} corners, got {len(corners)}")
+        self._owned: Sequence[FmuModel] = ()  # models this bank opened and closes
         if models is None and config.model == "fmu":  # [estimator] model = "fmu", fmu = PATH
-            from vdyn.estimator.fmu import open_models
+            from vdyn.estimator.fmu.instances import open_models
 
-            models = open_models(config.fmu, corners)
+            models = self._owned = open_models(config.fmu, corners)
         if models is not None:
             if len(models) != N_CORNER:
                 raise EstimatorError(f"the bank needs {N_CORNER} models, got {len(models)}")
@@ -124,6 +130,15 @@ class EstimatorBank:
         finally:
             self._strict = False
         self.reset()
+
+    def close(self) -> None:
+        """Release what the bank opened itself: the FMU instances of ``model = "fmu"`` and
+        their extraction folder (models passed in stay the caller's). Idempotent."""
+        owned, self._owned = self._owned, ()
+        if owned:
+            from vdyn.estimator.fmu.instances import close_models
+
+            close_models(owned)
 
     def reset(self, corner: int | None = None) -> None:
         """Put one corner (index 0..3) or all into the safe state."""

@@ -4,7 +4,9 @@ A *cycle* is predict + update of all four corners with the three measurements: o
 ``EstimatorBank.step`` (the whole call as the gateway sees it, Python wrapper included) or, for
 the baseline, ``predict`` + ``update`` of four filterpy ``UnscentedKalmanFilter`` objects with
 the same model (RK4 of :class:`~vdyn.estimator.model.NativeModel`), the same
-``MerweScaledSigmaPoints`` and weights. The inputs are a simulated quarter-car run, cycled.
+``MerweScaledSigmaPoints`` and weights (filterpy is the "bench" extra; without it the section
+stops with :class:`~vdyn.errors.MissingExtraError`, naming the extra). The inputs are a
+simulated four-corner run (:func:`vdyn.estimator.stimulus.random_road`), cycled.
 The garbage collector is paused while timing. Not a test module.
 """
 
@@ -14,31 +16,18 @@ import argparse
 import gc
 import time
 from collections.abc import Callable
+from types import ModuleType
 from typing import Any
 
 import numpy as np
-from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
-from vdyn.estimator import quarter_car as qc
 from vdyn.estimator.bank import EstimatorBank
 from vdyn.estimator.model import NativeModel, rk4
 from vdyn.estimator.params import EstimatorConfig, VehicleParams
+from vdyn.estimator.stimulus import random_road
+
+from vdyn.extras import require
 
 SPEED = 20.0
-
-
-def _inputs(n: int, p: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
-    """n samples of (y (4, 3), xd_o (4,)) from the quarter car on a random road."""
-    rng = np.random.default_rng(0)
-    x = np.zeros(5)
-    Y = np.empty((n, 4, 3))
-    XO = np.empty((n, 4))
-    road = 0.0
-    for k in range(n):
-        road = 0.98 * road + rng.normal(scale=0.05)
-        x = qc.rk4_step(x, SPEED, road, p, 0.004)
-        Y[k] = qc.measurements(x, SPEED, road, p) + rng.normal(size=(4, 3)) * [0.3, 0.2, 1e-4]
-        XO[k] = road
-    return Y, XO
 
 
 def _time(cycle: Callable[[int], object], reps: int) -> dict[str, float]:
@@ -65,7 +54,11 @@ def _bank_cycle(kind: str, backend: str, Y: np.ndarray, XO: np.ndarray,
     return lambda k: bank.step(Y[k % n], valid, SPEED, XO[k % n])
 
 
-def _filterpy_cycle(Y: np.ndarray, p: VehicleParams) -> Callable[[int], object]:
+def _filterpy_cycle(kalman: ModuleType, Y: np.ndarray,
+                    p: VehicleParams) -> Callable[[int], object]:
+    """The baseline: four of filterpy's UnscentedKalmanFilter (``kalman`` = filterpy.kalman)."""
+    MerweScaledSigmaPoints, UnscentedKalmanFilter = (kalman.MerweScaledSigmaPoints,
+                                                     kalman.UnscentedKalmanFilter)
     cfg = EstimatorConfig()
     model = NativeModel(p)
     ukfs = []
@@ -90,17 +83,18 @@ def _filterpy_cycle(Y: np.ndarray, p: VehicleParams) -> Callable[[int], object]:
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """The estimator section: srukf, srukf_xo, ekf (compiled), srukf_numpy, filterpy_ukf."""
+    kalman = require("filterpy.kalman", "vdyn bench")  # the "bench" extra, before any timing
     quick = bool(getattr(args, "quick", False))
     reps, slow_reps = (1000, 40) if quick else (10000, 300)
     p = VehicleParams()
-    Y, XO = _inputs(500, p)
+    Y, XO = random_road(p, 500, SPEED, seed=0)
     out: dict[str, Any] = {}
     for kind in ("srukf", "srukf_xo", "ekf"):
         cycle = _bank_cycle(kind, "numba", Y, XO, p)
         _time(cycle, reps // 10)  # settle caches
         out[kind] = _time(cycle, reps)
     out["srukf_numpy"] = _time(_bank_cycle("srukf", "numpy", Y, XO, p), slow_reps)
-    out["filterpy_ukf"] = _time(_filterpy_cycle(Y, p), slow_reps)
+    out["filterpy_ukf"] = _time(_filterpy_cycle(kalman, Y, p), slow_reps)
     base = out["filterpy_ukf"]["cycle_us_median"]
     out["srukf_speedup_vs_filterpy"] = base / out["srukf"]["cycle_us_median"]
     out["ekf_speedup_vs_filterpy"] = base / out["ekf"]["cycle_us_median"]

@@ -17,7 +17,7 @@ import numpy as np
 from vdyn.estimator import health as hl
 from vdyn.estimator import kernels as kn
 from vdyn.estimator.adaptive import smoothing_gain
-from vdyn.estimator.params import EstimatorConfig, VehicleParams
+from vdyn.estimator.params import GRAVITY, EstimatorConfig, VehicleParams
 from vdyn.estimator.sigma_points import Array, merwe_weights
 
 
@@ -29,7 +29,7 @@ def pack_models(corners: Sequence[VehicleParams]) -> Array:
         M[c, :kn.P_MAP] = (p.body_mass, p.wheel_mass, p.spring_stiffness, p.tire_stiffness,
                            p.tire_damping, p.transmission_ratio, p.transmission_slope,
                            p.friction_force, p.friction_epsilon, p.road_beta,
-                           len(p.damper_velocity))
+                           len(p.damper_velocity), GRAVITY)
         n = len(p.damper_velocity)
         M[c, kn.P_MAP:kn.P_MAP + n] = p.damper_velocity
         M[c, kn.P_MAP + n_map:kn.P_MAP + n_map + n] = p.damper_force

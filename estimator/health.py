@@ -29,16 +29,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+# the causes and the state limit are defined with the compiled kernels, which freeze them
+from vdyn.estimator.kernels import CAUSE_INPUT, CAUSE_NIS, CAUSE_NONE, CAUSE_NUMERIC, STATE_LIMIT
 from vdyn.estimator.params import EstimatorConfig
 
-CAUSE_NONE = 0
-CAUSE_INPUT = 1
-CAUSE_NUMERIC = 2
-CAUSE_NIS = 3
 CAUSE_NAMES = ("none", "input", "numeric", "nis")
 
 CONVERGE_TIME = 0.5  # s without a reset until an estimate counts as converged
-STATE_LIMIT = 1e3  # |x_i| beyond this (m, m/s) is divergence
 
 
 def chi2_sf(x: float, dof: int) -> float:

@@ -2,19 +2,19 @@
 
 The kernels take plain arrays (packed and owned by :class:`vdyn.estimator.compiled.CompiledBank`):
 a model row per corner, the filter constants, the state (x, S_x or P, damper history), the
-health counters of :class:`vdyn.estimator.health.Health`, a preallocated work buffer (carved into
-views per corner: no heap allocation in the hot path), and the output arrays. They implement
-exactly the algorithms of :class:`~vdyn.estimator.srukf.SRUKF` and
-:class:`~vdyn.estimator.ekf.EKF` (step
-numbers refer to their docstrings) and the rules of :mod:`vdyn.estimator.health`; the tests check
-them against those NumPy references to 1e-12.
+health counters of :class:`vdyn.estimator.health.Health`, a preallocated work buffer (named
+regions ``W_*`` / ``N_*`` below, viewed per corner: no heap allocation in the hot path), and the
+output arrays. They implement exactly the algorithms of :class:`~vdyn.estimator.srukf.SRUKF` and
+:class:`~vdyn.estimator.ekf.EKF` (step numbers refer to their docstrings) and the rules of
+:mod:`vdyn.estimator.health`; the tests check them against those NumPy references to 1e-12.
 
 Every ``@njit`` function lives in this one file: numba's ``cache=True`` keys a cached function
-on its own source file, so a kernel inlining helpers from another file could be served stale
-(the few constants read from :mod:`vdyn.estimator.health` are frozen the same way). Helpers index
-2-D arrays by row instead of slicing: a view costs more than a model evaluation. They compile
-with ``error_model="numpy"``: a division by zero gives inf/NaN, which the health rules turn into
-a reset, never an exception in the 4 ms loop.
+on its own source file, so a kernel inlining helpers from another file could be served stale;
+the numbers the kernels read (health causes, the state limit, the buffer layout) are defined
+here for the same reason, and gravity travels in the model row. Helpers index 2-D arrays by row
+instead of slicing: a view costs more than a model evaluation. They compile with
+``error_model="numpy"``: a division by zero gives inf/NaN, which the health rules turn into a
+reset, never an exception in the 4 ms loop.
 """
 
 from __future__ import annotations
@@ -22,12 +22,24 @@ from __future__ import annotations
 import math
 
 from numba import njit
-from vdyn.estimator import health as hl
-from vdyn.estimator.params import GRAVITY
 
-# model row (per corner)
-P_MB, P_MW, P_KB, P_KW, P_DW, P_IA, P_IB, P_FFC, P_EPS, P_BETA, P_NPTS = range(11)
-P_MAP = 11
+# Every number a kernel reads from a global is defined in this file: numba's cache=True freezes
+# such globals into the compiled code and invalidates it only when this file changes
+# (tests/estimator/test_kernels.py checks it). health.py and compiled.py import them from here.
+
+# health causes of a reset (health.py) and the divergence bound of the states
+CAUSE_NONE = 0
+CAUSE_INPUT = 1
+CAUSE_NUMERIC = 2
+CAUSE_NIS = 3
+STATE_LIMIT = 1e3  # |x_i| beyond this (m, m/s) is divergence
+
+NX = 5  # states
+NS = 2 * NX + 1  # sigma points
+N_Y = 3  # measurements
+# model row (per corner): parameters, number of damper points, gravity, then the damper map
+P_MB, P_MW, P_KB, P_KW, P_DW, P_IA, P_IB, P_FFC, P_EPS, P_BETA, P_NPTS, P_G = range(12)
+P_MAP = 12
 # float constants
 C_DT, C_GAMMA, C_W0M, C_W0C, C_WI = range(5)
 C_SQQ, C_SQR, C_SINI, C_GATE = 5, 10, 13, 18
@@ -39,9 +51,42 @@ AUX_PN, AUX_PS = 3, 6
 N_AUX = 9
 # int constants
 I_SUB, I_REDRAW, I_RESET, I_CONV = range(4)
-N_WORK = 512
-NX = 5
-NS = 2 * NX + 1
+
+# The work buffer: one flat array, used by each corner in turn (no allocation in the hot path).
+# Region R starts at W_R and holds N_R numbers (shape in the comment); the SR-UKF's and the
+# EKF's regions overlap (a bank runs one kind).
+N_SIGMA = NS * NX  # (NS, NX) sigma points X
+N_QR = 3 * NX * NX  # (3 NX, NX) the QR stack: weighted deviations, sqrt(Q) or sqrt(lambda R)
+N_STAGES = 5 * NX  # (5, NX) RK4 stages k1..k4 and the stage point
+N_DEV = NX  # (NX,) deviation of the 0th point, then a column of U = K S_y
+N_YSIG = NS * N_Y  # (NS, 3) the sigma points' measurements, valid columns packed left
+N_YY = N_Y * N_Y  # (3, 3) an innovation covariance (factor)
+N_GAIN = NX * N_Y  # (NX, 3) Kalman gain (or (3, NX) H P)
+W_SIGMA = 0
+W_QR = W_SIGMA + N_SIGMA
+W_STAGES = W_QR + N_QR
+W_DEV = W_STAGES + N_STAGES
+W_YSIG = W_DEV + N_DEV
+W_YMEAN = W_YSIG + N_YSIG  # (3,) predicted measurement y^
+W_NU = W_YMEAN + N_Y  # (3,) innovation nu
+W_SY = W_NU + N_Y  # (3, 3) S_y
+W_GAIN = W_SY + N_YY  # (NX, 3) K
+W_ROW = W_GAIN + N_GAIN  # (3,) a row of P_xy; the 0th point's measurement deviation
+W_SPREAD = W_ROW + N_Y  # (3,) s_k of the adaptive R (step 15)
+N_EKF_MATS = 12 * NX * NX  # (12, NX, NX): k, stage point, A, D1..D4, M, Phi, T, H, I - K H
+W_EKF_MATS = 0
+W_EKF_F = W_EKF_MATS + N_EKF_MATS  # (NX,) f(x, u)
+W_EKF_NU = W_EKF_F + NX  # (3,) innovation
+W_EKF_R = W_EKF_NU + N_Y  # (3,) diag lambda R of the valid rows
+W_EKF_S = W_EKF_R + N_Y  # (3, 3) S = H P H' + lambda R
+W_EKF_L = W_EKF_S + N_YY  # (3, 3) its Cholesky factor
+W_EKF_HP = W_EKF_L + N_YY  # (3, NX) H P
+W_EKF_GAIN = W_EKF_HP + N_GAIN  # (NX, 3) K
+W_EKF_HPH = W_EKF_GAIN + N_GAIN  # (3,) diag H P H'
+W_EKF_SPREAD = W_EKF_HPH + N_Y  # (3,) s_k of the adaptive R
+N_P_CHOL = NX * NX  # (NX, NX) Cholesky factor of the EKF's P (the health check)
+W_P_CHOL = max(W_SPREAD, W_EKF_SPREAD) + N_Y
+N_WORK = W_P_CHOL + N_P_CHOL
 
 
 # --- the model (quarter_car.py) ----------------------------------------------------------------
@@ -117,7 +162,7 @@ def _meas(X, i, v, xdo, m, W, Y):
 @njit(cache=True, error_model="numpy")
 def _tire_force(x, v, xdo, m):
     xd_g = -m[P_BETA] * v * x[4] + xdo
-    F = ((m[P_MB] + m[P_MW]) * GRAVITY + m[P_KW] * (x[4] - x[2]) + m[P_DW] * (xd_g - x[3]))
+    F = ((m[P_MB] + m[P_MW]) * m[P_G] + m[P_KW] * (x[4] - x[2]) + m[P_DW] * (xd_g - x[3]))
     return max(F, 0.0)
 
 
@@ -261,10 +306,10 @@ def _mean_deviations(X, n, W0m, Wi, mean, A):
 def _srukf_predict(x, S, v, xdo, m, C, I, work):
     """Steps 1-5 in place; returns False when the 0th-point downdate fails."""
     gamma, W0m, W0c, Wi = C[C_GAMMA], C[C_W0M], C[C_W0C], C[C_WI]
-    X = work[0:55].reshape((NS, NX))
-    A = work[55:130].reshape((3 * NX, NX))
-    rk = work[130:155].reshape((5, NX))
-    d = work[155:160]
+    X = work[W_SIGMA:W_SIGMA + N_SIGMA].reshape((NS, NX))
+    A = work[W_QR:W_QR + N_QR].reshape((3 * NX, NX))
+    rk = work[W_STAGES:W_STAGES + N_STAGES].reshape((5, NX))
+    d = work[W_DEV:W_DEV + N_DEV]
     _sigma(x, S, gamma, X)  # 1.
     for i in range(NS):
         _rk4(X, i, v, xdo, m, C[C_DT], I[I_SUB], rk)  # 2.
@@ -303,8 +348,9 @@ def _adapt_observe(aux, valid, nu, s, C):
 def _srukf_observe(aux, valid, mv, C, work):
     """Step 15: s_k = sum_i Wc_i (Y_ik - y^_k)^2 + R_k into the adaptive means."""
     W0c, Wi = C[C_W0C], C[C_WI]
-    Y = work[160:193].reshape((NS, 3))
-    yh, nu, s = work[196:199], work[199:202], work[244:247]
+    Y = work[W_YSIG:W_YSIG + N_YSIG].reshape((NS, 3))
+    yh, nu = work[W_YMEAN:W_YMEAN + N_Y], work[W_NU:W_NU + N_Y]
+    s = work[W_SPREAD:W_SPREAD + N_Y]
     c = 0
     for k in range(3):
         if valid[k]:
@@ -320,12 +366,13 @@ def _srukf_observe(aux, valid, mv, C, work):
 def _srukf_innovation(x, S, aux, y, valid, mv, v, xdo, m, C, I, work):
     """Steps 6-9 into the work buffer (X, Y, y^, nu, S_y); False when S_y loses definiteness."""
     gamma, W0m, W0c, Wi = C[C_GAMMA], C[C_W0M], C[C_W0C], C[C_WI]
-    X = work[0:55].reshape((NS, NX))
-    A = work[55:130].reshape((3 * NX, NX))
-    rk = work[130:155].reshape((5, NX))
-    Y = work[160:193].reshape((NS, 3))
-    yh, nu, b = work[196:199], work[199:202], work[241:244]
-    Sy = work[202:211].reshape((3, 3))
+    X = work[W_SIGMA:W_SIGMA + N_SIGMA].reshape((NS, NX))
+    A = work[W_QR:W_QR + N_QR].reshape((3 * NX, NX))
+    rk = work[W_STAGES:W_STAGES + N_STAGES].reshape((5, NX))
+    Y = work[W_YSIG:W_YSIG + N_YSIG].reshape((NS, 3))
+    yh, nu = work[W_YMEAN:W_YMEAN + N_Y], work[W_NU:W_NU + N_Y]
+    b = work[W_ROW:W_ROW + N_Y]
+    Sy = work[W_SY:W_SY + N_YY].reshape((3, 3))
     if I[I_REDRAW]:
         _sigma(x, S, gamma, X)  # 6.
     for i in range(NS):  # 7. Y = h(X), the valid columns packed to the left
@@ -354,12 +401,13 @@ def _srukf_innovation(x, S, aux, y, valid, mv, v, xdo, m, C, I, work):
 def _srukf_correct(x, S, mv, C, work):
     """Steps 10-14 from the work buffer; returns (nis, ok)."""
     W0c, Wi = C[C_W0C], C[C_WI]
-    X = work[0:55].reshape((NS, NX))
-    d = work[155:160]
-    Y = work[160:193].reshape((NS, 3))
-    yh, nu, b = work[196:199], work[199:202], work[241:244]
-    Sy = work[202:211].reshape((3, 3))
-    K = work[226:241].reshape((NX, 3))
+    X = work[W_SIGMA:W_SIGMA + N_SIGMA].reshape((NS, NX))
+    d = work[W_DEV:W_DEV + N_DEV]
+    Y = work[W_YSIG:W_YSIG + N_YSIG].reshape((NS, 3))
+    yh, nu = work[W_YMEAN:W_YMEAN + N_Y], work[W_NU:W_NU + N_Y]
+    b = work[W_ROW:W_ROW + N_Y]
+    Sy = work[W_SY:W_SY + N_YY].reshape((3, 3))
+    K = work[W_GAIN:W_GAIN + N_GAIN].reshape((NX, 3))
     for j in range(NX):
         for c in range(mv):  # 10. P_xy (row j)
             t = W0c * (X[0, j] - x[j]) * (Y[0, c] - yh[c])
@@ -412,9 +460,9 @@ def _inputs_finite(y, valid, v, xdo):
 
 @njit(cache=True, error_model="numpy")
 def _bounded(a):
-    """Finite and within health.STATE_LIMIT (health.factor_healthy)."""
+    """Finite and within STATE_LIMIT (health.factor_healthy)."""
     for e in a.flat:
-        if not abs(e) < hl.STATE_LIMIT:
+        if not abs(e) < STATE_LIMIT:
             return False
     return True
 
@@ -422,7 +470,7 @@ def _bounded(a):
 @njit(cache=True, error_model="numpy")
 def _judge(H, c, healthy, nis, dof, C, I):
     """Health.judge + Health.record on the counters H (n, 4): fail, since, resets, cause."""
-    cause = hl.CAUSE_NONE if healthy else hl.CAUSE_NUMERIC
+    cause = CAUSE_NONE if healthy else CAUSE_NUMERIC
     if healthy:
         if dof > 0:
             if nis > C[C_GATE + dof]:
@@ -430,13 +478,13 @@ def _judge(H, c, healthy, nis, dof, C, I):
             else:
                 H[c, 0] = 0
         if H[c, 0] >= I[I_RESET]:
-            cause = hl.CAUSE_NIS
+            cause = CAUSE_NIS
     return cause
 
 
 @njit(cache=True, error_model="numpy")
 def _record(H, c, cause):
-    if cause == hl.CAUSE_NONE:
+    if cause == CAUSE_NONE:
         H[c, 1] += 1
     else:
         H[c, 0] = 0
@@ -543,7 +591,7 @@ def _chol(A, n, L):
 def _ekf_predict(x, P, aux, y, valid, v, xdo, m, C, I, work):
     """Steps 1-3 in place (aux = [z_last, age, rate]); returns the damper input u."""
     dt = C[C_DT]
-    w = work[0:300].reshape((12, NX, NX))
+    w = work[W_EKF_MATS:W_EKF_MATS + N_EKF_MATS].reshape((12, NX, NX))
     Phi, T = w[8], w[9]
     if valid[2]:  # 1. fictitious damper input from the z_d rate
         if aux[1] > 0:
@@ -573,9 +621,10 @@ def _ekf_predict(x, P, aux, y, valid, v, xdo, m, C, I, work):
 def _ekf_linearise(x, u, aux, y, valid, v, xdo, m, C, work):
     """Step 4: H, nu and diag lambda R of the valid rows into the work buffer; returns their
     number."""
-    w = work[0:300].reshape((12, NX, NX))
+    w = work[W_EKF_MATS:W_EKF_MATS + N_EKF_MATS].reshape((12, NX, NX))
     T, Hm = w[9], w[10, 0:3]
-    f, nu, b = work[300:305], work[305:308], work[308:311]
+    f, nu = work[W_EKF_F:W_EKF_F + NX], work[W_EKF_NU:W_EKF_NU + N_Y]
+    b = work[W_EKF_R:W_EKF_R + N_Y]
     mv = 0
     _f_ekf(x, u, v, xdo, m, f)
     _jac_f(x, u, v, m, T)
@@ -599,12 +648,15 @@ def _ekf_linearise(x, u, aux, y, valid, v, xdo, m, C, work):
 @njit(cache=True, error_model="numpy")
 def _ekf_correct(x, P, mv, work):
     """Steps 5-8 from the work buffer; returns (nis, ok)."""
-    w = work[0:300].reshape((12, NX, NX))
+    w = work[W_EKF_MATS:W_EKF_MATS + N_EKF_MATS].reshape((12, NX, NX))
     T, Hm, KH = w[9], w[10, 0:3], w[11]
-    f, nu, b = work[300:305], work[305:308], work[308:311]
-    Sm, L = work[311:320].reshape((3, 3)), work[320:329].reshape((3, 3))
-    HP, K = work[329:344].reshape((3, NX)), work[344:359].reshape((NX, 3))
-    hph = work[359:362]
+    f, nu = work[W_EKF_F:W_EKF_F + NX], work[W_EKF_NU:W_EKF_NU + N_Y]
+    b = work[W_EKF_R:W_EKF_R + N_Y]
+    Sm = work[W_EKF_S:W_EKF_S + N_YY].reshape((3, 3))
+    L = work[W_EKF_L:W_EKF_L + N_YY].reshape((3, 3))
+    HP = work[W_EKF_HP:W_EKF_HP + N_GAIN].reshape((3, NX))
+    K = work[W_EKF_GAIN:W_EKF_GAIN + N_GAIN].reshape((NX, 3))
+    hph = work[W_EKF_HPH:W_EKF_HPH + N_Y]
     _matmul(Hm, P, HP, mv, NX, NX)  # S = H P H' + lambda R
     for a in range(mv):
         for c in range(mv):
@@ -659,7 +711,8 @@ def _ekf_corner(x, P, aux, y, valid, v, xdo, m, C, I, work):
         return 0.0, 0, True
     nis, ok = _ekf_correct(x, P, mv, work)
     if ok:  # 9. s_k = (H P H')_kk + R_k into the adaptive means
-        hph, nu, s = work[359:362], work[305:308], work[362:365]
+        hph, nu = work[W_EKF_HPH:W_EKF_HPH + N_Y], work[W_EKF_NU:W_EKF_NU + N_Y]
+        s = work[W_EKF_SPREAD:W_EKF_SPREAD + N_Y]
         c = 0
         for k in range(3):
             if valid[k]:
@@ -679,13 +732,13 @@ def bank_step(ekf, x, S, aux, H, y, valid, v, xdo, M, C, I, work,
     ``S`` holds the lower factors S_x (SR-UKF) or the covariances P (EKF, ``ekf = True``).
     """
     for c in range(x.shape[0]):
-        cause = hl.CAUSE_NONE if _inputs_finite(y[c], valid[c], v, xdo[c]) else hl.CAUSE_INPUT
+        cause = CAUSE_NONE if _inputs_finite(y[c], valid[c], v, xdo[c]) else CAUSE_INPUT
         nis = 0.0
-        if cause == hl.CAUSE_NONE:
+        if cause == CAUSE_NONE:
             if ekf:
                 nis, dof, ok = _ekf_corner(x[c], S[c], aux[c], y[c], valid[c], v, xdo[c], M[c],
                                            C, I, work)
-                Lp = work[400:425].reshape((NX, NX))
+                Lp = work[W_P_CHOL:W_P_CHOL + N_P_CHOL].reshape((NX, NX))
                 ok = (ok and _bounded(x[c]) and math.isfinite(nis) and _chol(S[c], NX, Lp)
                       and _bounded(Lp))
             else:
@@ -697,11 +750,11 @@ def bank_step(ekf, x, S, aux, H, y, valid, v, xdo, M, C, I, work,
             cause = _judge(H, c, ok, nis, dof, C, I)
         _record(H, c, cause)
         u, vc = xdo[c], v
-        if cause != hl.CAUSE_NONE:
+        if cause != CAUSE_NONE:
             _reset_corner(ekf, x[c], S[c], aux[c], C)
             nis = 0.0
             u, vc = 0.0, 0.0
-        out_reset[c] = cause != hl.CAUSE_NONE
+        out_reset[c] = cause != CAUSE_NONE
         out_nis[c] = nis
         out_conv[c] = H[c, 1] >= I[I_CONV]
         for j in range(NX):

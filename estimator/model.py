@@ -57,3 +57,10 @@ def rk4(model: PredictionModel, x: Array, v: float, xd_o: float, dt: float,
         k4 = model.derivatives(x + h * k3, v, xd_o)
         x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     return x
+
+
+def rk4_step(x: Array, v: float, xd_o: Array | float, p: VehicleParams, dt: float,
+             substeps: int = 1) -> Array:
+    """One sample step of the native quarter car by classic Runge-Kutta 4 with the inputs held
+    (paper section 4)."""
+    return rk4(NativeModel(p), x, v, xd_o, dt, substeps)  # type: ignore[arg-type]

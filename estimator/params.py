@@ -5,7 +5,7 @@ the text does not give (documented below). Construction validates and raises
 :class:`vdyn.errors.ConfigError` naming the bad key; :func:`vdyn.config.load_config` adds the
 file and table to the name.
 
-Values not in the paper (chosen, documented in README "Model defaults"):
+Values not in the paper (chosen, documented in docs/configuration.md "Model defaults"):
 
 - damper map: a digressive twin-tube characteristic, rebound about 1.7x compression; slope at
   the damper 1.8 kNs/m (compression) and 3.0 kNs/m (rebound) below 0.05 m/s, i.e. about
@@ -19,7 +19,7 @@ Values not in the paper (chosen, documented in README "Model defaults"):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 from vdyn.errors import ConfigError
 
@@ -105,11 +105,6 @@ class VehicleParams:
                     f'key "damper_force" must be non-decreasing (a damper dissipates): point {k} '
                     f"({f[k]}) is below point {k - 1} ({f[k - 1]})", "damper_force")
 
-    @property
-    def static_tire_load(self) -> float:
-        """(m_b + m_w) g, N: the tire force at rest (docs/design.md §3)."""
-        return (self.body_mass + self.wheel_mass) * GRAVITY
-
 
 @dataclass(frozen=True)
 class Geometry:
@@ -169,7 +164,7 @@ class EstimatorConfig:
     nis_gate_probability: float = 0.9999
     nis_reset_steps: int = 50
     integration_substeps: int = 1
-    # innovation-based adaptive measurement noise (estimator/adaptive.py, README "Estimator"):
+    # innovation-based adaptive measurement noise (estimator/adaptive.py, docs/estimator.md):
     # R_k is scaled by lambda_k = clip(<nu_k^2> / (threshold <s_k>), 1, adaptive_r_max), the
     # means <.> smoothed with time constant adaptive_r_tau; adaptive_r_max = 1 is the plain filter
     adaptive_r_max: float = 100.0
@@ -216,12 +211,7 @@ class EstimatorConfig:
                               "adaptive_r_channels")
 
 
-def field_names(cls: type) -> tuple[str, ...]:
-    """The keys a table of this dataclass accepts."""
-    return tuple(f.name for f in fields(cls))
-
-
 __all__ = [
     "CORNERS", "GRAVITY", "ESTIMATOR_KINDS", "MODEL_BACKENDS",
-    "VehicleParams", "Geometry", "EstimatorConfig", "field_names",
+    "VehicleParams", "Geometry", "EstimatorConfig",
 ]

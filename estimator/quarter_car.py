@@ -110,10 +110,3 @@ def tire_force(x: Array, v: float, xd_o: Array | float, p: VehicleParams) -> Arr
          + p.tire_damping * (xd_g - x[..., XD_W]))
     return np.maximum(F, 0.0)
 
-
-def rk4_step(x: Array, v: float, xd_o: Array | float, p: VehicleParams, dt: float,
-             substeps: int = 1) -> Array:
-    """One sample step by classic Runge-Kutta 4 with the inputs held (paper section 4)."""
-    from vdyn.estimator.model import NativeModel, rk4
-
-    return rk4(NativeModel(p), x, v, xd_o, dt, substeps)

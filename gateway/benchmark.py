@@ -11,7 +11,12 @@ Figures (all measured in this run; the machine is shared, so the ratios are what
   writing;
 - ``bus_load_percent``: the DBC at its cycle times, worst-case bit stuffing, 1 Mbit/s;
 - ``decode_us_per_frame`` (compiled layouts) vs ``cantools_decode_us_per_frame``
-  (``Database.decode_message``), and the same for encoding.
+  (``Database.decode_message``), and the same for encoding;
+- ``log_read_us_per_frame_<fmt>`` (:func:`read_log`: vdyn's readers of ``.asc``, ``.blf`` and
+  ``.log``) vs ``python_can_log_read_us_per_frame_<fmt>`` (``can.LogReader``) on the same
+  5000 generated frames, and their ratio ``log_read_speedup_vs_python_can_<fmt>``: the fast
+  readers of :mod:`vdyn.gateway.logio` lean on python-can internals and are kept only where
+  this gain is large (>= 1.5x).
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import can
 import cantools
 import numpy as np
 from vdyn.gateway.codec import DEFAULT_DBC, Codec, bus_load
@@ -66,6 +72,29 @@ def _codec_figures(frames, repeat: int) -> dict[str, float]:
             "encode_us_per_frame": enc / n * 1e6,
             "cantools_encode_us_per_frame": enc_ref / n * 1e6,
             "encode_speedup_vs_cantools": enc_ref / enc}
+
+
+LOG_FORMATS = (".asc", ".blf", ".log")
+
+
+def _log_read_figures(frames, tmp: Path, repeat: int) -> dict[str, float]:
+    """vdyn's log readers against ``can.LogReader`` on the same file, per format."""
+    sample = frames[:5000]
+    n = len(sample)
+    out: dict[str, float] = {}
+    for suffix in LOG_FORMATS:
+        path = tmp / f"read{suffix}"
+        w = open_writer(path)
+        for m in sample:
+            w.on_message_received(m)
+        w.stop()
+        ours = _best(lambda p=path: list(read_log(p)), repeat)
+        theirs = _best(lambda p=path: list(can.LogReader(str(p))), repeat)
+        fmt = suffix[1:]
+        out[f"log_read_us_per_frame_{fmt}"] = ours / n * 1e6
+        out[f"python_can_log_read_us_per_frame_{fmt}"] = theirs / n * 1e6
+        out[f"log_read_speedup_vs_python_can_{fmt}"] = theirs / ours
+    return out
 
 
 def _parts(path: Path, cycles: int) -> dict[str, float]:
@@ -142,6 +171,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         s_blf = replay(blf, Path(tmp) / "out.blf", Config())
         out["replay_x_realtime_blf"] = s_blf.log_span / s_blf.wall
         out.update(_parts(src, s.stats["cycles"]))
+        out.update(_log_read_figures(run_.frames, Path(tmp), 3 if quick else 7))
     out.update(_codec_figures(run_.frames, 3 if quick else 7))
     return {k: round(v, 3) if isinstance(v, float) else v for k, v in out.items()}
 

@@ -23,24 +23,18 @@ import sys
 import threading
 from typing import Any
 
-from vdyn.errors import GatewayError
+from vdyn.errors import BrokerError
+from vdyn.extras import require
 
 HOST = "127.0.0.1"
 DEFAULT_PORT = 54701
 CHANNEL = "vdyn"
 
 
-class BrokerError(GatewayError):
-    """The broker cannot start (port taken, python-can-remote missing)."""
-
-
 def make_server(port: int = DEFAULT_PORT, channel: str = CHANNEL) -> Any:
     """A python-can-remote server on ``127.0.0.1:port`` (0 = any free port) serving the
     ``virtual`` interface on ``channel``. The caller runs ``serve_forever`` and closes it."""
-    try:
-        from can_remote import RemoteServer
-    except ImportError as err:
-        raise BrokerError("the broker needs python-can-remote (pip install 'vdyn[lab]')") from err
+    RemoteServer = require("can_remote", "vdyn broker").RemoteServer  # noqa: N806 (a class)
     logging.getLogger("can_remote").setLevel(logging.WARNING)
     try:
         # the server forces interface and channel on every client (its config wins)

@@ -14,13 +14,19 @@ Per frame, in this order (the first failure decides the :class:`FrameStatus`):
    (up to ``max_bad_frames``), each good one removes one; reaching ``max_bad_frames`` makes the
    message unhealthy, and it stays so (good frames are ``UNHEALTHY``, not used) until the count
    is back at 0, so a flapping sender does not flap the estimate;
-6. per signal (:class:`SignalStatus`): plausibility range (the DBC minimum/maximum) and stuck-at
-   (``stuck_frames`` identical raw values of a sensor that should move: the accelerometers and
-   the damper potentiometer; rates, speed and obstacle velocity may legitimately hold).
+6. per signal (``signal_ok``, counted as ``range`` or ``stuck``): plausibility range (the DBC
+   minimum/maximum) and stuck-at (``stuck_frames`` identical raw values of a sensor that should
+   move: the accelerometers and the damper potentiometer; rates, speed and obstacle velocity may
+   legitimately hold).
+
+The values of a used frame are in the order of the bus contract (:mod:`vdyn.gateway.contract`,
+signals found by name in the DBC), so ``values[0]`` of BODY_IMU is AccelZ whatever the DBC's
+order of signals.
 
 Timeout: a message is lost once ``timeout_factor`` cycle times passed without a usable frame
 (:meth:`MessageChecker.timed_out`). Every rejection is counted by cause in ``counts``.
-Statuses are enums, never ``bool | None``. A bad frame is a counted status, not an exception.
+Frame statuses are enums, never ``bool | None``. A bad frame is a counted status, not an
+exception.
 """
 
 from __future__ import annotations
@@ -52,16 +58,8 @@ class FrameStatus(IntEnum):
     UNHEALTHY = 8      # frame fine, message over the bad-frame hysteresis
 
 
-class SignalStatus(IntEnum):
-    """Outcome of the per-signal checks of a used frame."""
-
-    OK = 0
-    OUT_OF_RANGE = 1
-    STUCK = 2
-
-
-#: cause names for the rejection counters (``stats["rejected"]``); the enums are IntEnums, so
-#: frame and signal causes live in two tables
+#: cause names of the frame rejections in the counters (``stats["rejected"]``); a signal out of
+#: its range counts as ``range``, a stuck one as ``stuck``
 FRAME_CAUSE = {
     FrameStatus.INITIAL: "initial",
     FrameStatus.REPEATED: "repeated",
@@ -71,7 +69,6 @@ FRAME_CAUSE = {
     FrameStatus.WRONG_FORMAT: "format",
     FrameStatus.UNHEALTHY: "hysteresis",
 }
-SIGNAL_CAUSE = {SignalStatus.OUT_OF_RANGE: "range", SignalStatus.STUCK: "stuck"}
 
 
 def _compile_decode_check(decode, ranges: tuple[tuple[float, float], ...]):
@@ -220,13 +217,5 @@ class MessageChecker:
                 lo, hi = self._ranges[k]
                 self.counts["range" if not lo <= values[k] <= hi else "stuck"] += 1
 
-    def signal_status(self, k: int) -> SignalStatus:
-        """Status of signal ``k`` of the last used frame."""
-        if self.signal_ok[k]:
-            return SignalStatus.OK
-        lo, hi = self._ranges[k]
-        return SignalStatus.OUT_OF_RANGE if not lo <= self.values[k] <= hi else SignalStatus.STUCK
 
-
-__all__ = ["FrameStatus", "SignalStatus", "MessageChecker", "FRAME_CAUSE", "SIGNAL_CAUSE",
-           "MOVING_SIGNALS"]
+__all__ = ["FrameStatus", "MessageChecker", "FRAME_CAUSE", "MOVING_SIGNALS"]

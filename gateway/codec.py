@@ -1,9 +1,11 @@
 """The bus contract in code: DBC layouts, encode/decode, AUTOSAR E2E Profile 1, bus load.
 
 The DBC (``dbc/vdyn.dbc``, docs/design.md §2) is loaded once with cantools in strict mode and
-checked against the contract (``CRC`` in byte 0, ``Counter`` in the low nibble of byte 1, a
-``GenMsgCycleTime``, little-endian signals). From it every message gets a precomputed bit layout,
-so a frame decodes with one ``int.from_bytes`` and a shift/mask per signal (cantools'
+checked against the contract of :mod:`vdyn.gateway.contract` (every message and signal vdyn
+uses, by name; ``CRC`` in byte 0, ``Counter`` in the low nibble of byte 1, a
+``GenMsgCycleTime``, little-endian signals). From it every message gets a precomputed bit layout
+with its signals **in contract order, found by name** (never by their position in the file), so
+a frame decodes with one ``int.from_bytes`` and a shift/mask per signal (cantools'
 ``decode_message`` builds dicts, choices and checks on every call; see ``vdyn bench``)::
 
     codec = Codec()
@@ -25,18 +27,14 @@ from pathlib import Path
 
 import can
 import cantools
-from e2e.p01 import e2e_p01_check, e2e_p01_protect
+from e2e.p01 import e2e_p01_protect
+from vdyn.gateway.contract import check_database, signal_order
 
-from vdyn.errors import DbcError, GatewayError
+from vdyn.errors import DbcError, EncodeError
 
 # package data of vdyn.dbc (the repository's dbc/ folder), inside the wheel
 DEFAULT_DBC = Path(str(resources.files("vdyn.dbc") / "vdyn.dbc"))
 COUNTER_MODULO = 15  # Profile 1: counter 0..14, 15 is invalid
-E2E_SIGNALS = ("CRC", "Counter")
-
-
-class EncodeError(GatewayError):
-    """A value that cannot be encoded (not finite, or a signal missing)."""
 
 
 @dataclass(frozen=True)
@@ -64,7 +62,9 @@ class SignalLayout:
 
 @dataclass(frozen=True)
 class MessageLayout:
-    """One message: identifier, length, cycle time (s) and the payload signals (no CRC/Counter)."""
+    """One message: identifier, length, cycle time (s) and the payload signals vdyn uses (no
+    CRC/Counter), in contract order (:data:`vdyn.gateway.contract.CONTRACT`), whatever their
+    order in the DBC file."""
 
     name: str
     frame_id: int
@@ -81,36 +81,20 @@ class MessageLayout:
         raise DbcError(f'message "{self.name}" has no signal "{name}"')
 
 
-def _check_message(path: Path, msg: cantools.database.Message) -> None:
-    names = {s.name: s for s in msg.signals}
-    for want, start, length in (("CRC", 0, 8), ("Counter", 8, 4)):
-        sig = names.get(want)
-        if sig is None:
-            raise DbcError(f'{path}: message "{msg.name}" has no signal "{want}"')
-        if (sig.start, sig.length, sig.byte_order) != (start, length, "little_endian"):
-            raise DbcError(f'{path}: signal "{msg.name}.{want}" must be bits {start}..'
-                           f'{start + length - 1} little endian (E2E Profile 1)')
-    if not msg.cycle_time:
-        raise DbcError(f'{path}: message "{msg.name}" has no GenMsgCycleTime')
-    for sig in msg.signals:
-        if sig.byte_order != "little_endian":
-            raise DbcError(f'{path}: signal "{msg.name}.{sig.name}" must be little endian')
-        if sig.minimum is None or sig.maximum is None:
-            raise DbcError(f'{path}: signal "{msg.name}.{sig.name}" has no range')
-
-
 def _layout(msg: cantools.database.Message) -> MessageLayout:
+    by_name = {s.name: s for s in msg.signals}
     signals = tuple(
         SignalLayout(s.name, s.start, s.length, s.is_signed, float(s.scale), float(s.offset),
                      float(s.minimum), float(s.maximum), s.unit or "")
-        for s in msg.signals if s.name not in E2E_SIGNALS)
+        for s in (by_name[name] for name in signal_order(msg)))
     return MessageLayout(msg.name, msg.frame_id, msg.length, msg.cycle_time / 1000.0,
                          msg.is_extended_frame, signals, tuple(msg.senders))
 
 
 @lru_cache(maxsize=8)
 def load_layouts(path: str | Path = DEFAULT_DBC) -> tuple[MessageLayout, ...]:
-    """Load and check a DBC (strict); the layouts of its messages in file order."""
+    """Load a DBC (strict) and check it against the contract; the layouts of its messages in
+    file order, each with its signals in contract order."""
     path = Path(path)
     try:
         db = cantools.database.load_file(str(path), strict=True)
@@ -118,14 +102,13 @@ def load_layouts(path: str | Path = DEFAULT_DBC) -> tuple[MessageLayout, ...]:
         raise DbcError(f"{path}: cannot read the DBC: {err.strerror}") from err
     except Exception as err:  # cantools raises several parse/strict errors
         raise DbcError(f"{path}: not a valid DBC: {err}") from err
-    for msg in db.messages:
-        _check_message(path, msg)
+    check_database(path, db)
     return tuple(_layout(m) for m in db.messages)
 
 
 def _compile_decoder(layout: MessageLayout):
-    """A function ``payload int -> tuple of physical values`` in signal order (generated code,
-    one shift/mask/sign-fix per signal)."""
+    """A function ``payload int -> tuple of physical values`` in the layout's (contract) order,
+    each read from its own bit field (generated code, one shift/mask/sign-fix per signal)."""
     terms = []
     for s in layout.signals:
         mask = (1 << s.length) - 1
@@ -140,46 +123,50 @@ def _compile_decoder(layout: MessageLayout):
     return scope["_decode"]
 
 
-def _compile_packer(layout: MessageLayout):
-    """A function ``(values..., counter) -> int payload`` (generated code): each value clipped
-    into its DBC range (not finite -> 0 clipped), scaled, rounded, masked and shifted."""
+def _compile_packer(layout: MessageLayout, strict: bool):
+    """The one bit packer: ``(values..., counter) -> bytearray``, the payload of ``layout`` from
+    physical values in its signal order, E2E protected (generated code, one call per frame).
+
+    ``strict`` (:meth:`Codec.encode`, :meth:`Codec.pack`: the sensors' frames): a value that is
+    not finite is an :class:`EncodeError`; values saturate at the raw range of their bit field.
+    Not strict (:meth:`Codec.frame_packer`: vdyn's output frames): values are clipped into
+    their DBC range and a value that is not finite encodes as 0 clipped. The counter goes in
+    one step back and the library's default "increment, then CRC" (data ID mode BOTH) puts it
+    right (14 -> 0); keyword arguments would cost autosar-e2e 0.8 us a call."""
     args = [f"v{k}" for k in range(len(layout.signals))]
     lines = [f"def _pack({', '.join(args + ['counter'])}):",
-             f"    p = (counter % {COUNTER_MODULO}) << 8"]
+             f"    p = ((counter - 1) % {COUNTER_MODULO}) << 8"]
+    scope: dict = {"protect": e2e_p01_protect, "EncodeError": EncodeError,
+                   "isfinite": math.isfinite}
     for k, s in enumerate(layout.signals):
-        lo, hi = max(s.minimum, s.raw_min * s.scale + s.offset), min(
-            s.maximum, s.raw_max * s.scale + s.offset)
-        nan = min(max(0.0, lo), hi)
-        lines += [f"    x = v{k}",
-                  "    if x != x:",
-                  f"        x = {nan!r}",
+        mask = (1 << s.length) - 1
+        lines.append(f"    x = v{k}")
+        if strict:
+            scope[f"_what{k}"] = f'signal "{layout.name}.{s.name}" is not finite: '
+            lines += ["    if not isfinite(x):",
+                      f"        raise EncodeError(_what{k} + repr(x))",
+                      f"    r = round((x - {s.offset!r}) / {s.scale!r})",
+                      f"    if r < {s.raw_min}:",
+                      f"        r = {s.raw_min}",
+                      f"    elif r > {s.raw_max}:",
+                      f"        r = {s.raw_max}",
+                      f"    p |= (r & {mask}) << {s.start}"]
+            continue
+        lo = max(s.minimum, s.raw_min * s.scale + s.offset)
+        hi = min(s.maximum, s.raw_max * s.scale + s.offset)
+        lines += ["    if x != x:",
+                  f"        x = {min(max(0.0, lo), hi)!r}",
                   f"    elif x < {lo!r}:",
                   f"        x = {lo!r}",
                   f"    elif x > {hi!r}:",
                   f"        x = {hi!r}",
-                  f"    p |= (round((x - {s.offset!r}) / {s.scale!r}) & {(1 << s.length) - 1})"
-                  f" << {s.start}"]
-    lines.append("    return p")
-    scope: dict = {}
-    exec(compile("\n".join(lines) + "\n", f"<pack {layout.name}>", "exec"), scope)  # noqa: S102
+                  f"    p |= (round((x - {s.offset!r}) / {s.scale!r}) & {mask}) << {s.start}"]
+    lines += [f"    data = bytearray(p.to_bytes({layout.length}, 'little'))",
+              f"    protect(data, {layout.frame_id})",
+              "    return data"]
+    kind = "encode" if strict else "frame"
+    exec(compile("\n".join(lines) + "\n", f"<{kind} {layout.name}>", "exec"), scope)  # noqa: S102
     return scope["_pack"]
-
-
-def _compile_frame_packer(layout: MessageLayout):
-    """``(values..., counter) -> protected payload bytes``: the packer of
-    :func:`_compile_packer` fused with the E2E protection (one call per output frame). The
-    counter goes in one step back and the library's default "increment, then CRC" (data ID mode
-    BOTH) puts it right; keyword arguments would cost autosar-e2e 0.8 us a call."""
-    pack = _compile_packer(layout)
-    args = ", ".join(f"v{k}" for k in range(len(layout.signals)))
-    src = (f"def _frame({args}, counter):\n"
-           f"    data = bytearray(pack({args}, (counter - 1) % {COUNTER_MODULO})"
-           f".to_bytes({layout.length}, 'little'))\n"
-           f"    protect(data, {layout.frame_id})\n"
-           f"    return data\n")
-    scope: dict = {"pack": pack, "protect": e2e_p01_protect}
-    exec(compile(src, f"<frame {layout.name}>", "exec"), scope)  # noqa: S102
-    return scope["_frame"]
 
 
 def fast_message(timestamp: float, frame_id: int, data: bytearray,
@@ -220,31 +207,18 @@ class Codec:
         self.by_name: dict[str, MessageLayout] = {m.name: m for m in self.layouts}
         self.by_id: dict[int, MessageLayout] = {m.frame_id: m for m in self.layouts}
         self._decoders = {m.frame_id: _compile_decoder(m) for m in self.layouts}
-        self._packers = {m.frame_id: _compile_packer(m) for m in self.layouts}
-        self._frame_packers = {m.frame_id: _compile_frame_packer(m) for m in self.layouts}
+        self._encoders = {m.frame_id: _compile_packer(m, True) for m in self.layouts}
+        self._frame_packers = {m.frame_id: _compile_packer(m, False) for m in self.layouts}
 
     def decoder(self, frame_id: int) -> Callable[[int], tuple[float, ...]]:
-        """The compiled decoder of a message: payload as a little-endian int -> values."""
+        """The compiled decoder of a message: payload as a little-endian int -> values in the
+        layout's (contract) signal order."""
         return self._decoders[frame_id]
 
-    def packer(self, frame_id: int) -> Callable[..., int]:
-        """The compiled packer of a message: ``(values..., counter) -> payload int``; values
-        clipped into the DBC range, a non-finite value encodes as 0 (clipped)."""
-        return self._packers[frame_id]
-
     def frame_packer(self, frame_id: int) -> Callable[..., bytearray]:
-        """``(values..., counter) -> bytearray``: packed, clipped and E2E protected."""
+        """``(values..., counter) -> bytearray`` in the layout's (contract) signal order:
+        clipped into the DBC range (not finite -> 0 clipped), packed, E2E protected."""
         return self._frame_packers[frame_id]
-
-    def protect(self, frame_id: int, payload: int, length: int) -> bytearray:
-        """Payload int to bytes, E2E Profile 1 CRC filled in."""
-        # The library's defaults are data ID mode BOTH and "increment the counter, then CRC";
-        # keyword arguments cost it 0.8 us a call, so the counter goes in one step back.
-        c = payload >> 8 & 0x0F
-        payload ^= (c ^ (c - 1) % COUNTER_MODULO) << 8
-        data = bytearray(payload.to_bytes(length, "little"))
-        e2e_p01_protect(data, frame_id)  # == data_id_mode=BOTH; counter c-1 -> c (14 -> 0)
-        return data
 
     def layout(self, name: str) -> MessageLayout:
         try:
@@ -255,16 +229,13 @@ class Codec:
     # --- encode ------------------------------------------------------------------------------
 
     def pack(self, layout: MessageLayout, values: Iterable[float], counter: int) -> bytearray:
-        """Payload of ``layout`` from physical ``values`` (signal order), E2E protected.
-        Values saturate at the raw range of their bit field; they must be finite."""
-        v = counter % COUNTER_MODULO << 8
-        for s, x in zip(layout.signals, values, strict=True):
-            if not math.isfinite(x):
-                raise EncodeError(f'signal "{layout.name}.{s.name}" is not finite: {x!r}')
-            raw = round((x - s.offset) / s.scale)
-            raw = s.raw_min if raw < s.raw_min else s.raw_max if raw > s.raw_max else raw
-            v |= (raw & ((1 << s.length) - 1)) << s.start
-        return self.protect(layout.frame_id, v, layout.length)
+        """Payload of ``layout`` from physical ``values`` (the layout's signal order), E2E
+        protected. Values saturate at the raw range of their bit field; they must be finite."""
+        values = tuple(values)
+        if len(values) != len(layout.signals):
+            raise EncodeError(f'message "{layout.name}" has {len(layout.signals)} signals, '
+                              f"not {len(values)}")
+        return self._encoders[layout.frame_id](*values, counter)
 
     def encode(self, name: str, signals: Mapping[str, float], counter: int,
                timestamp: float) -> can.Message:
@@ -284,10 +255,6 @@ class Codec:
 
     # --- decode ------------------------------------------------------------------------------
 
-    def unpack(self, frame_id: int, data: bytes | bytearray) -> tuple[float, ...]:
-        """Physical values (signal order, no CRC/Counter) of a payload of the right length."""
-        return self._decoders[frame_id](int.from_bytes(data, "little"))
-
     def decode(self, msg: can.Message) -> dict[str, float]:
         """All signals of a frame by name (``CRC`` and ``Counter`` as ints); no checks beyond
         the identifier and length: see :mod:`vdyn.gateway.checks` for the input checks."""
@@ -300,14 +267,9 @@ class Codec:
                            f"frame has {len(data)}")
         data = data[:layout.length]
         out: dict[str, float] = {"CRC": data[0], "Counter": data[1] & 0x0F}
-        out.update(zip((s.name for s in layout.signals), self.unpack(layout.frame_id, data),
-                       strict=True))
+        values = self._decoders[layout.frame_id](int.from_bytes(data, "little"))
+        out.update(zip((s.name for s in layout.signals), values, strict=True))
         return out
-
-    @staticmethod
-    def crc_ok(frame_id: int, data: bytes | bytearray) -> bool:
-        """E2E Profile 1 CRC check (data ID = identifier, mode BOTH)."""
-        return e2e_p01_check(bytearray(data), frame_id)  # default data ID mode: BOTH
 
 
 # --- bus load ---------------------------------------------------------------------------------
@@ -330,5 +292,5 @@ def bus_load(layouts: Iterable[MessageLayout] | None = None,
     return bits_per_s / bitrate
 
 
-__all__ = ["Codec", "MessageLayout", "SignalLayout", "EncodeError", "load_layouts",
+__all__ = ["Codec", "MessageLayout", "SignalLayout", "load_layouts",
            "bus_load", "frame_bits_worst_case", "fast_message", "DEFAULT_DBC", "COUNTER_MODULO"]

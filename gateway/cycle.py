@@ -1,6 +1,6 @@
 """The cycle assembler: timestamped frames in, 4 ms cycles out (deterministic, no clock).
 
-How a cycle is formed (README "Bus"; times are frame timestamps, P = ``sample_time``)::
+How a cycle is formed (docs/bus.md; times are frame timestamps, P = ``sample_time``)::
 
     BODY_IMU k ----- wheels/obstacle of period k ----- (complete | +close_after | IMU k+1)
     t_k                                                   -> cycle k is closed and processed

@@ -21,10 +21,12 @@ import time
 from typing import Any
 
 import can
+from vdyn.estimator.fmu import tempdirs
 from vdyn.gateway import rt
 from vdyn.gateway.busio import BUS_ERRORS, check_can, close_bus, open_bus
 from vdyn.gateway.notify import Notifier
 from vdyn.gateway.publisher import NullPublisher, Publisher, ZenohPublisher
+from vdyn.gateway.status import CornerStatus
 
 from vdyn.config import Config, load_config
 from vdyn.errors import ConfigError
@@ -99,7 +101,7 @@ class Gateway:
             return
         self.last_health = now
         ok = self.healthy(now)
-        self.pub.health({"status": "OK" if ok else "INVALID",
+        self.pub.health({"status": (CornerStatus.OK if ok else CornerStatus.INVALID).name,
                          "bus": "up" if self.bus is not None else "lost",
                          "cycles": self.record.count, "uptime_s": round(now - self.started, 1),
                          "reconnects": len(self.outages), "counters": dict(self.proc.stats)})
@@ -198,7 +200,9 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary), flush=True)
     # Bus, Zenoh and notify socket are closed: skip the interpreter teardown (numba/llvmlite
-    # take ~0.7 s to unload, too much of the 1 s stop budget on a busy machine).
+    # take ~0.7 s to unload, too much of the 1 s stop budget on a busy machine). os._exit
+    # skips atexit too: the folders the FMUs were extracted into go now.
+    tempdirs.remove_all()
     logging.shutdown()
     sys.stdout.flush(), sys.stderr.flush()
     os._exit(0)

@@ -1,10 +1,16 @@
 """Reading and writing CAN logs for ``vdyn replay``: any format python-can reads, fast paths for
 the text formats, one clock for input and output.
 
-Reading: :func:`read_log` yields :class:`can.Message` in file order. ``.log`` (candump -L) and
-``.asc`` have fast parsers for their common lines (python-can's own code for the rest; the same
-messages as :class:`can.LogReader`, tested); every other suffix goes through
-:class:`can.LogReader` (``.blf .csv .trc .mf4``...). Times are as
+Reading: :func:`read_log` yields :class:`can.Message` in file order. ``.log`` (candump -L),
+``.asc`` and ``.blf`` have fast paths for their common frames (python-can's own code for the
+rest; the same messages as :class:`can.LogReader`, tested); every other suffix goes through
+:class:`can.LogReader` (``.csv .trc .mf4``...). The ASC and BLF fast readers subclass
+python-can's readers and use their internals (``_extract_header``,
+``_process_classic_can_frame``, ``_parse_data``...), so pyproject pins the python-can minor
+version they are tested with; they stay because ``vdyn bench --only bus`` measures them, in
+the same run, against ``can.LogReader`` on the same 5000 frames
+(``log_read_speedup_vs_python_can_<fmt>``: 2.3-2.9x on a shared machine; below 1.5x a format
+would go back to ``can.LogReader``). Times are as
 ``can.LogReader`` gives them: ASC relative to its start (python-can's default), BLF/CSV/LOG as
 stored.
 
@@ -94,7 +100,8 @@ def _general_candump(path: Path, line: str, lineno: int) -> can.Message:
 class FastAscReader(can.ASCReader):
     """python-can's ASCReader (same header handling, relative times, same messages) with a fast
     path for the common line, a classic data frame in hex; every other line takes python-can's
-    own code. 4x faster on vdyn's logs (tested equal to ``can.ASCReader``)."""
+    own code. About 3x faster than ``can.ASCReader`` on vdyn's logs (``vdyn bench``), tested
+    equal to it."""
 
     def __iter__(self) -> Iterator[can.Message]:
         self._extract_header()
@@ -168,7 +175,8 @@ class FastBlfReader(can.BLFReader):
     """python-can's BLFReader with a fast path for the classic CAN_MESSAGE/CAN_MESSAGE2 objects
     in a container; any other object is handed to python-can's own parser. Timestamps are
     bit-identical: ``n / 1e9`` is the correctly rounded ``n * 10**-9`` that python-can gets
-    through ``Decimal`` (tested equal to ``can.BLFReader``)."""
+    through ``Decimal`` (tested equal to ``can.BLFReader``). About 2x faster than it
+    (``vdyn bench``)."""
 
     def _parse_data(self, data: bytes) -> Iterator[can.Message]:
         from can.io import blf

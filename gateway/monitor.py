@@ -20,7 +20,8 @@ from collections import deque
 from typing import Any
 
 from vdyn.estimator.params import CORNERS
-from vdyn.gateway.publisher import STATUS_NAMES, zenoh_config
+from vdyn.gateway.publisher import zenoh_config
+from vdyn.gateway.status import CornerStatus
 
 from vdyn.config import ZenohConfig, load_config
 
@@ -47,7 +48,6 @@ class Snapshot:
         self.counts: dict[str, int] = dict.fromkeys(CORNERS, 0)
         self.status: dict[str, Any] = {}
         self.alive = False
-        self.alive_seen = False
 
     def on_state(self, sample: Any) -> None:
         doc = json.loads(sample.payload.to_bytes())
@@ -68,7 +68,6 @@ class Snapshot:
         import zenoh
         with self.lock:
             self.alive = sample.kind == zenoh.SampleKind.PUT
-            self.alive_seen = self.alive_seen or self.alive
 
     def rate(self, corner: str) -> float:
         t = self.arrivals[corner]
@@ -107,6 +106,13 @@ class Subscription:
         self.session.close()
 
 
+def _status_name(value: Any) -> str:
+    """The CornerStatus name of a ``status`` field, "-" for none or an unknown value."""
+    if isinstance(value, int) and value in set(CornerStatus):
+        return CornerStatus(value).name
+    return "-"
+
+
 def render(snap: Snapshot) -> Any:
     from rich.console import Group
     from rich.table import Table
@@ -130,7 +136,7 @@ def render(snap: Snapshot) -> Any:
         table.add_row(c, f"{d.get('body_vel', float('nan')):+.3f}",
                       f"{d.get('wheel_vel', float('nan')):+.3f}",
                       f"{d.get('tire_force', float('nan')):.0f}",
-                      STATUS_NAMES[st] if isinstance(st, int) and 0 <= st < 3 else "-",
+                      _status_name(st),
                       f"{d['rate_hz']:.0f}", sparkline(list(snap.trend[c])))
     counters = status.get("counters", {})
     foot = Table.grid(padding=(0, 2))

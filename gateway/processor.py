@@ -1,29 +1,28 @@
 """The frame processor: the functional core between "frames in" and "frames out".
 
-A deterministic step over the timestamped frame stream, in opendbc's ``CANParser.update`` style
-(time comes in with the frames, never from a clock)::
+:class:`FrameProcessor` is the one API the shells drive (docs/design.md §1): the service
+(:mod:`vdyn.gateway.daemon`) and ``vdyn replay`` (:mod:`vdyn.gateway.replay`). A deterministic
+step over the timestamped frame stream, in opendbc's ``CANParser.update`` style (time comes in
+with the frames, never from a clock)::
 
-    state = new_state(config)
-    state, results = process(state, frames, now, latency_us=0.0)
+    proc = FrameProcessor(config)
+    results = proc.process(frames, now, latency_us=0.0)   # one CycleResult per cycle closed
 
-``state`` (:class:`ProcessorState`) holds everything the step depends on (check states, the open
-cycle, the filters); ``process`` advances it in place and returns it (copying a numba bank every
-4 ms would cost more than the filters). Same initial state + same frames + same ``now`` -> same
-results, whatever the batching of the frames. :class:`FrameProcessor` wraps the pair for the
-shells (docs/design.md §1). Cycle formation is in :mod:`vdyn.gateway.cycle`, checks in
-:mod:`vdyn.gateway.checks`.
+Same configuration + same frames + same ``now`` -> same results, whatever the batching of the
+frames. A closed cycle goes through two halves that share nothing but the :class:`Prepared`
+record between them: :func:`prepare_cycle` (steps 1-3 and the inputs of step 5 below: checks'
+facts, lever arm, speed; no filter) and :func:`finish_cycle` (the bank, the statuses, the output
+frames). ``process`` is ``finish(prepare(frames, now))``; ``vdyn replay --jobs 2`` runs the two
+halves of the same object in two processes. The state they advance (:class:`ProcessorState`) is
+changed in place (copying a numba bank every 4 ms would cost more than the filters). Cycle
+formation is in :mod:`vdyn.gateway.cycle`, checks in :mod:`vdyn.gateway.checks`.
 
-Per closed cycle (:func:`estimate`):
+Per closed cycle:
 
-1. body acceleration at each corner from the IMU: the z component of the paper's eq. 4,
-   Delta zdd_b = alpha_v x r_bw + omega_v x (omega_v x r_bw), in docs/design.md §3 axes::
-
-       zdd_i = zdd_imu + (y_i - y_imu) phidd - (x_i - x_imu) thetadd
-
-   (the centripetal term has no z component for roll/pitch rates and a level lever arm), with
-   phidd, thetadd the roll/pitch accelerations from the differentiated rates, low-passed (time
-   constant ``checks.rate_filter_tau``). The paper neglects this term and finds that this is
-   what costs accuracy under roll/pitch excitation (section 6.1, Table 3);
+1. body acceleration at each corner from the IMU: the z component of the paper's eq. 4
+   (:mod:`vdyn.estimator.lever_arm`), zdd_i = zdd_imu + (y_i - y_imu) phidd - (x_i - x_imu)
+   thetadd, with phidd, thetadd the roll/pitch accelerations from the differentiated rates,
+   low-passed (time constant ``checks.rate_filter_tau``);
 2. vehicle speed: the newest valid VEHICLE_SPEED, held for ``checks.speed_hold``; after that
    ``checks.fallback_speed`` (status bit SpeedFallback, corners DEGRADED);
 3. obstacle velocity xd_o from OBSTACLE when ``estimator.kind = "srukf_xo"`` (else 0);
@@ -38,41 +37,27 @@ Per closed cycle (:func:`estimate`):
 
 from __future__ import annotations
 
-import importlib.util
 import math
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from enum import IntEnum
 
 import can
 import numpy as np
 from vdyn.estimator.bank import EstimatorBank
+from vdyn.estimator.lever_arm import RollPitchAcc, corner_accel, lever_arms
 from vdyn.estimator.model import PredictionModel
 from vdyn.gateway.codec import Codec, fast_message
 from vdyn.gateway.cycle import IMU, OBSTACLE, SPEED, WHEEL, Assembler, Cycle
+from vdyn.gateway.status import CornerStatus, Mode
 
 from vdyn.config import Config
-from vdyn.errors import ConfigError, DbcError
+from vdyn.errors import ConfigError
 
 CORNER_MESSAGES = ("VDYN_FL", "VDYN_FR", "VDYN_RL", "VDYN_RR")
 
 
-class CornerStatus(IntEnum):
-    """``Status`` of VDYN_FL..RR."""
-
-    OK = 0
-    DEGRADED = 1
-    INVALID = 2
-
-
-class Mode(IntEnum):
-    """``Mode`` of VDYN_STATUS."""
-
-    STARTUP = 0  # a filter is converging (start, or after a reset)
-    NORMAL = 1
-    DEGRADED = 2  # some corner not OK
-    LIMP = 3  # no body IMU: the cycle is paced by time and the wheel frames
+_OK, _DEGRADED, _INVALID = (int(s) for s in CornerStatus)  # plain ints for the hot path
 
 
 @dataclass(slots=True)
@@ -101,13 +86,12 @@ class ProcessorState:
     bank: EstimatorBank
     lever_x: list[float]  # x_i - x_imu, m
     lever_y: list[float]  # y_i - y_imu, m
-    out_corner: list  # (frame_id, length, packer) of VDYN_FL..RR
+    rates: RollPitchAcc  # phidd, thetadd from the IMU rates
+    out_corner: list  # (frame_id, packer) of VDYN_FL..RR
     out_status: tuple  # the same for VDYN_STATUS
     cycle_count: int = 0  # cycles finished (VDYN_STATUS.CycleCounter, the output counters)
     prepared: int = 0  # cycles prepared (the same count in one process)
     last_problem: list[int] = field(default_factory=lambda: [-(10**9)] * 4)
-    rate_prev: tuple[float, float, float] | None = None  # (t, roll rate, pitch rate)
-    rate_acc: list[float] = field(default_factory=lambda: [0.0, 0.0])  # phidd, thetadd
     counters: Counter = field(default_factory=Counter)
 
     @property
@@ -125,12 +109,7 @@ class ProcessorState:
         return out
 
 
-def default_backend() -> str:
-    """"numba" when the compiled kernels are installed, else "numpy" (same results)."""
-    return "numba" if importlib.util.find_spec("vdyn.estimator.kernels") else "numpy"
-
-
-def new_state(config: Config, backend: str | None = None,
+def new_state(config: Config, backend: str = "numba",
               models: Sequence[PredictionModel] | None = None,
               codec: Codec | None = None) -> ProcessorState:
     """The initial state for ``config`` (bank of ``config.estimator.kind``)."""
@@ -140,68 +119,17 @@ def new_state(config: Config, backend: str | None = None,
         asm = Assembler(codec, config.checks, config.estimator.sample_time, use_obstacle)
     except ConfigError as err:  # a check across tables: name the file
         raise ConfigError(f"{config.source}: {err}", err.key) from err
-    bank = EstimatorBank(config.estimator, config.corners, backend=backend or default_backend(),
-                         models=models)
-    g = config.geometry
-    pos = np.array([g.corner_position(c) for c in ("FL", "FR", "RL", "RR")])
+    bank = EstimatorBank(config.estimator, config.corners, backend=backend, models=models)
     outs = []
-    for name in (*CORNER_MESSAGES, "VDYN_STATUS"):
+    for name in (*CORNER_MESSAGES, "VDYN_STATUS"):  # signals by name: gateway.contract
         layout = codec.layout(name)
-        order = [s.name for s in layout.signals]
-        want = (["Status", "BodyVel", "WheelVel", "TireForce"] if name != "VDYN_STATUS" else
-                ["Mode", "CycleCounter", "ProcTime", "Missing", "Rejected", "ResetMask",
-                 "SpeedFallback", "Overrun"])
-        if order != want:
-            raise DbcError(f'{codec.path}: message "{name}" must have the signals '
-                           f'{", ".join(want)} in this order (bits), not {", ".join(order)}')
-        outs.append((layout.frame_id, layout.length, codec.frame_packer(layout.frame_id)))
-    return ProcessorState(config, codec, asm, bank, (pos[:, 0] - g.imu_position[0]).tolist(),
-                          (pos[:, 1] - g.imu_position[1]).tolist(), outs[:4], outs[4])
+        outs.append((layout.frame_id, codec.frame_packer(layout.frame_id)))
+    lever_x, lever_y = lever_arms(config.geometry)
+    rates = RollPitchAcc(config.estimator.sample_time, config.checks.rate_filter_tau)
+    return ProcessorState(config, codec, asm, bank, lever_x, lever_y, rates, outs[:4], outs[4])
 
 
-def process(state: ProcessorState, frames: Sequence[can.Message], now: float,
-            latency_us: float = 0.0) -> tuple[ProcessorState, list[CycleResult]]:
-    """Feed ``frames`` (in arrival order), then move time to ``now``; one result per cycle
-    closed. ``latency_us`` (the shell's measured latency of the previous cycle) goes into
-    VDYN_STATUS.ProcTime; replay passes 0."""
-    asm = state.assembler
-    results: list[CycleResult] = []
-    state.counters["frames_in"] += len(frames)
-    for msg in frames:
-        for cyc in asm.feed(msg):
-            results.append(estimate(state, cyc, latency_us))
-    for cyc in asm.advance(now):
-        results.append(estimate(state, cyc, latency_us))
-    return state, results
-
-
-def flush(state: ProcessorState, latency_us: float = 0.0
-          ) -> tuple[ProcessorState, list[CycleResult]]:
-    """Process the open cycle as it is (end of a log); replay calls it once at the end."""
-    return state, [estimate(state, cyc, latency_us) for cyc in state.assembler.flush()]
-
-
-# --- one cycle --------------------------------------------------------------------------------
-
-def _roll_pitch_acc(state: ProcessorState, t: float, p: float, q: float) -> None:
-    """phidd, thetadd: backward difference of the rates over whole sample periods, first-order
-    low-pass (the IMU samples on its own clock; bus jitter is not in the sample spacing)."""
-    period = state.config.estimator.sample_time
-    prev = state.rate_prev
-    state.rate_prev = (t, p, q)
-    if prev is None:
-        state.rate_acc = [0.0, 0.0]
-        return
-    n = round((t - prev[0]) / period)
-    if not 1 <= n <= 3:
-        state.rate_acc = [0.0, 0.0]
-        return
-    dt = n * period
-    alpha = dt / (state.config.checks.rate_filter_tau + dt)
-    acc = state.rate_acc
-    acc[0] += alpha * ((p - prev[1]) / dt - acc[0])
-    acc[1] += alpha * ((q - prev[2]) / dt - acc[1])
-
+# --- one cycle, the first half ---------------------------------------------------------------
 
 def _measurements(state: ProcessorState, cyc: Cycle):
     """y and valid (4 x 3, flat lists), per-corner wheel ok, imu_ok, bits of used frames with
@@ -214,19 +142,20 @@ def _measurements(state: ProcessorState, cyc: Cycle):
     ok_az = False
     if imu is not None:
         (az, p, q), (ok_az, ok_p, ok_q) = imu
+        rates = state.rates
         if ok_p and ok_q:
-            _roll_pitch_acc(state, cyc.t, p, q)
+            rates.update(cyc.t, p, q)
         else:
-            state.rate_prev = None
+            rates.interrupt()
         if ok_az:
-            phidd, thetadd = state.rate_acc
-            acc_b = [az + ly * phidd - lx * thetadd  # zdd_i, eq. 4 (z), docs/design.md §3
+            phidd, thetadd = rates.acc
+            acc_b = [corner_accel(az, phidd, thetadd, lx, ly)  # zdd_i, paper eq. 4 (z)
                      for lx, ly in zip(state.lever_x, state.lever_y, strict=True)]
         imu_ok = ok_az and ok_p and ok_q
         if not imu_ok:
             bad_signal |= 1 << IMU
     else:
-        state.rate_prev = None
+        state.rates.interrupt()
     y = []  # flat (4 x 3), row = corner: acc_b, acc_w, z_d
     valid = []
     wheel_ok = []
@@ -246,7 +175,8 @@ def _measurements(state: ProcessorState, cyc: Cycle):
     return y, valid, wheel_ok, imu_ok, bad_signal
 
 
-def _obstacle(state: ProcessorState, cyc: Cycle) -> tuple[list[float], bool]:
+def _obstacle(cyc: Cycle) -> tuple[list[float], bool]:
+    """xd_o of the corners (0 where a signal is invalid) and whether all four were valid."""
     d = cyc.data[OBSTACLE]
     if d is None:
         return [0.0] * 4, False
@@ -259,8 +189,9 @@ _NO_OBSTACLE = [0.0] * 4
 
 @dataclass(slots=True)
 class Prepared:
-    """A cycle made ready for the bank: everything :func:`finish` needs (y and valid flat 4 x 3,
-    per-corner DEGRADED bits, status-frame bits), computed from the cycles alone."""
+    """A cycle made ready for the bank: everything :func:`finish_cycle` needs (y and valid flat
+    4 x 3, row = corner: acc_b, acc_w, z_d; per-corner DEGRADED bits, status-frame bits),
+    computed from the cycles alone."""
 
     t: float
     synthetic: bool
@@ -277,22 +208,16 @@ class Prepared:
     missing: int  # VDYN_STATUS.Missing
 
 
-def estimate(state: ProcessorState, cyc: Cycle, latency_us: float) -> CycleResult:
-    """One closed cycle through the bank to its output frames: :func:`prepare` then
-    :func:`finish` (two-process replay runs the halves in two processes, same result)."""
-    return finish(state, prepare(state, cyc), latency_us)
-
-
-def prepare(state: ProcessorState, cyc: Cycle) -> Prepared:
+def prepare_cycle(state: ProcessorState, cyc: Cycle) -> Prepared:
     """Steps 1-3 and the input part of step 5 (module docstring); needs no filter state."""
     checks = state.config.checks
     use_obstacle = state.assembler.use_obstacle
     if cyc.gap_reset:
-        state.rate_prev = None
+        state.rates.interrupt()
     y, valid, wheel_ok, imu_ok, bad_signal = _measurements(state, cyc)
     fallback = not cyc.t - cyc.speed_t <= checks.speed_hold
     v = checks.fallback_speed if fallback else cyc.speed
-    xd_o, obstacle_ok = _obstacle(state, cyc) if use_obstacle else (_NO_OBSTACLE, True)
+    xd_o, obstacle_ok = _obstacle(cyc) if use_obstacle else (_NO_OBSTACLE, True)
     k = state.prepared
     state.prepared = k + 1
     common_problem = not imu_ok or fallback or not obstacle_ok
@@ -316,7 +241,9 @@ def prepare(state: ProcessorState, cyc: Cycle) -> Prepared:
                     v, xd_o, degraded, fallback, (cyc.rejected | bad_signal) & 0x7F, missing)
 
 
-def finish(state: ProcessorState, prep: Prepared, latency_us: float) -> CycleResult:
+# --- one cycle, the second half -------------------------------------------------------------
+
+def finish_cycle(state: ProcessorState, prep: Prepared, latency_us: float) -> CycleResult:
     """Step 4, the filter part of step 5, step 6 (module docstring)."""
     if prep.gap_reset:
         state.bank.reset()
@@ -326,15 +253,15 @@ def finish(state: ProcessorState, prep: Prepared, latency_us: float) -> CycleRes
     reset = out.reset.tolist()
     converged = out.converged.tolist()
     bv, wv, tf = out.body_vel.tolist(), out.wheel_vel.tolist(), out.tire_force.tolist()
-    status = [0, 0, 0, 0]  # CornerStatus values as plain ints (the hot path)
+    status = [_OK, _OK, _OK, _OK]
     timed_out = prep.timed_out
     degraded = prep.degraded
     for c in WHEEL:
         if (reset[c] or not converged[c] or timed_out >> c & 1
                 or not math.isfinite(bv[c] + wv[c] + tf[c])):
-            status[c] = 2  # INVALID
+            status[c] = _INVALID
         elif degraded >> c & 1:
-            status[c] = 1  # DEGRADED
+            status[c] = _DEGRADED
     limp = prep.synthetic or prep.imu_silent
     mode = (Mode.LIMP if limp else Mode.STARTUP if not all(converged)
             else Mode.DEGRADED if any(status) else Mode.NORMAL)
@@ -358,12 +285,12 @@ def _encode(state: ProcessorState, prep: Prepared, out: tuple, status: list[int]
     t = prep.t
     frames = []
     bv, wv, tf, reset = out
-    for c, (frame_id, _, pack) in enumerate(state.out_corner):
+    for c, (frame_id, pack) in enumerate(state.out_corner):
         data = pack(status[c], bv[c], wv[c], tf[c], counter)  # DBC order: Status, Body,...
         frames.append(fast_message(t, frame_id, data))
     reset_mask = reset[0] | reset[1] << 1 | reset[2] << 2 | reset[3] << 3
     proc = round(latency_us) if math.isfinite(latency_us) else 4095
-    frame_id, _, pack = state.out_status
+    frame_id, pack = state.out_status
     data = pack(int(mode), counter & 0xFFFF, proc, prep.missing, prep.rejected, reset_mask,
                 int(prep.fallback),
                 int(latency_us > state.config.estimator.sample_time * 1e6), counter)
@@ -375,16 +302,18 @@ def _encode(state: ProcessorState, prep: Prepared, out: tuple, status: list[int]
 
 class FrameProcessor:
     """``proc = FrameProcessor(config)``; ``proc.warm_up()``;
-    ``results = proc.process(frames, now, latency_us=0.0)``; ``proc.stats``.
+    ``results = proc.process(frames, now, latency_us=0.0)``; ``proc.flush()`` at the end of a
+    log; ``proc.stats``; ``proc.close()``.
 
     Parameters
     ----------
     config : the whole configuration (``[estimator]``, ``[vehicle]``, ``[checks]``)
-    backend : "numba" | "numpy" | None (numba when the compiled kernels are available)
+    backend : "numba" (the compiled kernels) | "numpy" (the reference filters, same results)
     models : optional four prediction models (FMU), forwarded to the bank
+    codec : the bus codec (default: the packaged DBC)
     """
 
-    def __init__(self, config: Config, backend: str | None = None,
+    def __init__(self, config: Config, backend: str = "numba",
                  models: Sequence[PredictionModel] | None = None,
                  codec: Codec | None = None) -> None:
         self.config = config
@@ -394,21 +323,51 @@ class FrameProcessor:
         """Compile and dry-run the bank (state stays initial)."""
         self.state.bank.warm_up()
 
+    def close(self) -> None:
+        """Release what the bank opened itself (the FMU instances of ``model = "fmu"`` and
+        their folder); idempotent."""
+        self.state.bank.close()
+
     def process(self, frames: Sequence[can.Message], now: float,
                 latency_us: float = 0.0) -> list[CycleResult]:
-        self.state, results = process(self.state, frames, now, latency_us)
-        return results
+        """Feed ``frames`` (in arrival order), then move time to ``now``; one result per cycle
+        closed. ``latency_us`` (the shell's measured latency of the previous cycle) goes into
+        VDYN_STATUS.ProcTime; replay passes 0."""
+        return self.finish(self.prepare(frames, now), latency_us)
 
     def flush(self, latency_us: float = 0.0) -> list[CycleResult]:
         """Process the open cycle as it is (end of a log)."""
-        self.state, results = flush(self.state, latency_us)
-        return results
+        return self.finish(self.prepare_flush(), latency_us)
+
+    # --- the two halves of process() (vdyn replay --jobs 2 runs them in two processes) -----
+
+    def prepare(self, frames: Sequence[can.Message], now: float) -> list[Prepared]:
+        """The first half of :meth:`process`: checks, cycles, inputs (no filter)."""
+        state = self.state
+        asm = state.assembler
+        out: list[Prepared] = []
+        state.counters["frames_in"] += len(frames)
+        for msg in frames:
+            for cyc in asm.feed(msg):
+                out.append(prepare_cycle(state, cyc))
+        for cyc in asm.advance(now):
+            out.append(prepare_cycle(state, cyc))
+        return out
+
+    def prepare_flush(self) -> list[Prepared]:
+        """The first half of :meth:`flush`."""
+        return [prepare_cycle(self.state, cyc) for cyc in self.state.assembler.flush()]
+
+    def finish(self, prepared: Sequence[Prepared], latency_us: float = 0.0) -> list[CycleResult]:
+        """The second half: the bank and the output frames of cycles prepared, in order."""
+        state = self.state
+        return [finish_cycle(state, prep, latency_us) for prep in prepared]
 
     @property
     def stats(self) -> dict:
+        """Counters: cycles, frames in/out, resets, rejections by cause, ignored frames."""
         return self.state.stats
 
 
-__all__ = ["FrameProcessor", "CycleResult", "CornerStatus", "Mode", "ProcessorState",
-           "new_state", "process", "flush", "estimate", "prepare", "finish", "Prepared",
-           "default_backend", "CORNER_MESSAGES"]
+__all__ = ["FrameProcessor", "CycleResult", "CornerStatus", "Mode", "ProcessorState", "Prepared",
+           "new_state", "prepare_cycle", "finish_cycle", "CORNER_MESSAGES"]

@@ -3,10 +3,10 @@
 Keys under ``key_prefix``:
 
 - ``<prefix>/wheel/<FL|FR|RL|RR>/state``: JSON per cycle: ``t`` (s, the cycle's BODY_IMU
-  timestamp), ``body_vel``, ``wheel_vel`` (m/s), ``tire_force`` (N), ``status`` (0 OK,
-  1 DEGRADED, 2 INVALID), ``state`` [x_b, xd_b, x_w, xd_w, x_g], ``std`` (same order),
-  ``cycle``, ``latency_us``;
-- ``<prefix>/status``: JSON health at least once a second: ``status`` (OK/DEGRADED/INVALID),
+  timestamp), ``body_vel``, ``wheel_vel`` (m/s), ``tire_force`` (N), ``status`` (the value of
+  :class:`~vdyn.gateway.status.CornerStatus`: 0 OK, 1 DEGRADED, 2 INVALID), ``state``
+  [x_b, xd_b, x_w, xd_w, x_g], ``std`` (same order), ``cycle``, ``latency_us``;
+- ``<prefix>/status``: JSON health at least once a second: ``status`` (a CornerStatus name),
   ``bus`` (up/lost), ``cycles``, ``rate_hz``, ``latency_us`` {p50, p99, max} over the last
   seconds, ``counters`` (the frame processor's counters: rejections by cause, resets...),
   ``published``, ``dropped``;
@@ -36,8 +36,6 @@ from vdyn.estimator.params import CORNERS
 from vdyn.config import ZenohConfig
 
 log = logging.getLogger(__name__)
-
-STATUS_NAMES = ("OK", "DEGRADED", "INVALID")
 
 
 def zenoh_config(zc: ZenohConfig, listen: Sequence[str] | None = None,

@@ -5,6 +5,11 @@ chunks, as fast as it goes. ``now`` is the newest frame's time and the latency 0
 depends on nothing but the log and the configuration: two runs are bit-identical. At the end the
 open cycle is processed (:meth:`FrameProcessor.flush`). Output frames carry their cycle's
 BODY_IMU time on the input's clock; ``--all`` interleaves the input frames by time.
+
+``--jobs 2`` splits :meth:`FrameProcessor.process` at its seam: a child process reads the log
+and runs the first half (:meth:`FrameProcessor.prepare`: checks, cycles, inputs), this process
+the second (:meth:`FrameProcessor.finish`: bank, frames) and writes. The chunks and the
+processor code are those of one process, so the output is the same bytes.
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import gc
+import math
 import multiprocessing
 import os
 import sys
@@ -19,15 +25,17 @@ import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TypeVar
 
 import can
 from vdyn.gateway.logio import open_writer, read_log
-from vdyn.gateway.processor import FrameProcessor, finish, new_state, prepare
+from vdyn.gateway.processor import FrameProcessor, Prepared
 
 from vdyn.config import Config, load_config
 from vdyn.errors import LogFormatError, VdynError
 
 CHUNK = 2048  # frames per process() call (the result does not depend on it)
+T = TypeVar("T")
 
 
 @dataclass
@@ -63,6 +71,18 @@ def _chunks(frames: Iterable[can.Message], size: int) -> Iterator[list[can.Messa
         yield chunk
 
 
+def _feed(frames: Iterator[can.Message]) -> Iterator[tuple[list[can.Message], float]]:
+    """The log in chunks of ``CHUNK`` frames, each with the ``now`` it is processed to: the
+    newest frame time so far. Raises LogFormatError for an empty or non-CAN file before the
+    first chunk."""
+    first = next(frames)
+    t_last = first.timestamp
+    for chunk in _chunks(_prepend(first, frames), CHUNK):
+        if chunk[-1].timestamp > t_last:
+            t_last = chunk[-1].timestamp
+        yield chunk, t_last
+
+
 @contextlib.contextmanager
 def _no_cyclic_gc() -> Iterator[None]:
     """The replay loop makes millions of short-lived objects freed by reference counting; the
@@ -77,7 +97,7 @@ def _no_cyclic_gc() -> Iterator[None]:
 
 
 def replay(input_path: str | Path, output_path: str | Path, config: Config,
-           copy_input: bool = False, backend: str | None = None,
+           copy_input: bool = False, backend: str = "numba",
            progress: Callable[[float, int], None] | None = None) -> ReplaySummary:
     """Replay ``input_path`` through the processor into ``output_path`` (format by suffix)."""
     with _no_cyclic_gc():
@@ -85,71 +105,74 @@ def replay(input_path: str | Path, output_path: str | Path, config: Config,
 
 
 def _replay(input_path: str | Path, output_path: str | Path, config: Config,
-            copy_input: bool, backend: str | None,
+            copy_input: bool, backend: str,
             progress: Callable[[float, int], None] | None) -> ReplaySummary:
-    frames = read_log(input_path)
-    first = next(frames)  # raises LogFormatError for an empty/non-CAN file before writing
+    feed = _feed(read_log(input_path))
+    head = next(feed)  # raises LogFormatError for an empty/non-CAN file before writing
     proc = FrameProcessor(config, backend=backend)
-    proc.warm_up()
+    try:
+        proc.warm_up()
+        return _replay_log(proc, head, feed, output_path, copy_input, progress)
+    finally:
+        proc.close()
+
+
+def _replay_log(proc: FrameProcessor, head: tuple[list[can.Message], float],
+                feed: Iterator[tuple[list[can.Message], float]], output_path: str | Path,
+                copy_input: bool, progress: Callable[[float, int], None] | None
+                ) -> ReplaySummary:
+    """The one-process loop: the chunks (``head`` first) through ``proc.process`` into the
+    writer, then the open cycle."""
     writer = open_writer(output_path)
-    t_start = first.timestamp
-    t_last = t_start
+    t_start = t_last = head[0][0].timestamp
     wall0 = time.perf_counter()
     cpu0 = time.process_time()
     pending: list[can.Message] = []  # input frames not yet written (--all)
     try:
-        for chunk in _chunks(_prepend(first, frames), CHUNK):
-            t_last = chunk[-1].timestamp if chunk[-1].timestamp > t_last else t_last
+        for chunk, t_last in _prepend(head, feed):
             results = proc.process(chunk, t_last)
             if copy_input:
                 pending.extend(chunk)
                 pending = _write_merged(writer, pending, results)
             else:
-                for r in results:
-                    for m in r.frames:
-                        writer.on_message_received(m)
+                _write(writer, results)
             if progress is not None:
                 progress(t_last - t_start, proc.stats["cycles"])
         results = proc.flush()
         if copy_input:
             _write_merged(writer, pending, results, final=True)
         else:
-            for r in results:
-                for m in r.frames:
-                    writer.on_message_received(m)
+            _write(writer, results)
     finally:
         writer.stop()
     return ReplaySummary(proc.stats, t_last - t_start, time.perf_counter() - wall0,
                          time.process_time() - cpu0)
 
 
-# --- two processes: reading + checks + cycle formation | estimation + encoding + writing ----
+# --- two processes: the first half of the processor | the second half and the writer ----------
 
-BATCH = 512  # cycles per message between the two processes
+BATCH = 512  # cycles per message between the two processes (at least, but for the last)
 
 
-def _assemble(input_path: str, config: Config, conn) -> None:
-    """Child process: read the log, check the frames, form the cycles (the processor's
-    :class:`~vdyn.gateway.cycle.Assembler`, exactly as :func:`~vdyn.gateway.processor.process`
-    drives
-    it), :func:`~vdyn.gateway.processor.prepare` them and send them in order; then the counters, or
-    the error. The parent finishes them (:func:`~vdyn.gateway.processor.finish`: bank, frames)."""
+def _prepare_log(input_path: str, config: Config, conn) -> None:
+    """Child process: the log read in the chunks of :func:`replay` through the first half of a
+    :class:`FrameProcessor` (:meth:`~FrameProcessor.prepare`); the prepared cycles sent in
+    order, then the input counters, or the error."""
     gc.disable()  # a short-lived process of short-lived objects (see _no_cyclic_gc)
+    proc = None
     try:
-        state = new_state(config, backend="numpy")  # the bank is not stepped here
-        asm = state.assembler
-        batch: list = []
-        n_in = 0
-        for msg in read_log(input_path):
-            n_in += 1
-            for cyc in asm.feed(msg):
-                batch.append(prepare(state, cyc))
+        proc = FrameProcessor(config, backend="numpy")  # the bank is not stepped here
+        batch: list[Prepared] = []
+        t_last = -math.inf
+        for chunk, t_last in _feed(read_log(input_path)):
+            batch.extend(proc.prepare(chunk, t_last))
             if len(batch) >= BATCH:
-                conn.send(("cycles", batch, msg.timestamp))
+                conn.send(("cycles", batch, t_last))
                 batch = []
-        batch.extend(prepare(state, cyc) for cyc in asm.flush())
-        conn.send(("cycles", batch, asm.clock))
-        conn.send(("end", (n_in, asm.counts, asm.stats), None))
+        batch.extend(proc.prepare_flush())
+        conn.send(("cycles", batch, t_last))
+        asm = proc.state.assembler
+        conn.send(("end", (proc.state.counters["frames_in"], asm.counts, asm.stats), None))
     except (KeyboardInterrupt, BrokenPipeError):
         pass  # the parent stops too (Ctrl-C reaches the whole process group) or has stopped
     except VdynError as err:
@@ -158,34 +181,56 @@ def _assemble(input_path: str, config: Config, conn) -> None:
         conn.send(("error", LogFormatError(f"{input_path}: {type(err).__name__}: {err}"),
                    None))
     finally:
+        if proc is not None:
+            proc.close()
         conn.close()
 
 
 def replay_parallel(input_path: str | Path, output_path: str | Path, config: Config,
-                    backend: str | None = None,
+                    backend: str = "numba",
                     progress: Callable[[float, int], None] | None = None) -> ReplaySummary:
-    """:func:`replay` on two cores (without ``--all``): the same steps in the same order, so the
+    """:func:`replay` on two cores (without ``--all``): the same processor code over the same
+    chunks, split at :meth:`FrameProcessor.prepare` / :meth:`~FrameProcessor.finish`, so the
     output is bit-identical to the one-process run (tested)."""
     with _no_cyclic_gc():
         return _replay_parallel(input_path, output_path, config, backend, progress)
 
 
 def _replay_parallel(input_path: str | Path, output_path: str | Path, config: Config,
-                     backend: str | None,
+                     backend: str,
                      progress: Callable[[float, int], None] | None) -> ReplaySummary:
     ctx = multiprocessing.get_context("fork")
     recv, send = ctx.Pipe(duplex=False)
-    child = ctx.Process(target=_assemble, args=(str(input_path), config, send), daemon=True)
+    child = ctx.Process(target=_prepare_log, args=(str(input_path), config, send), daemon=True)
     child.start()
     send.close()
+    proc = None
+    try:
+        proc = FrameProcessor(config, backend=backend)
+        proc.warm_up()
+        return _finish_log(proc, recv, str(input_path), output_path, progress)
+    except BaseException:
+        child.terminate()  # it may be blocked on a full pipe: do not wait for it
+        raise
+    finally:
+        if proc is not None:
+            proc.close()
+        child.join(timeout=10)
+        if child.is_alive():
+            child.terminate()
+            child.join()
+
+
+def _finish_log(proc: FrameProcessor, recv, input_path: str, output_path: str | Path,
+                progress: Callable[[float, int], None] | None) -> ReplaySummary:
+    """The parent's loop: the child's prepared cycles through ``proc.finish`` into the writer,
+    opened with the first cycles (a log the child cannot read leaves no output)."""
+    wall0 = time.perf_counter()
+    cpu0 = time.process_time()
+    t_first = None
+    t_last = 0.0
     writer = None
     try:
-        state = new_state(config, backend=backend)
-        state.bank.warm_up()
-        wall0 = time.perf_counter()
-        cpu0 = time.process_time()
-        t_first = None
-        t_last = 0.0
         while True:
             try:
                 kind, payload, t = recv.recv()
@@ -194,39 +239,40 @@ def _replay_parallel(input_path: str | Path, output_path: str | Path, config: Co
             if kind == "error":
                 raise payload
             if kind == "end":
-                n_in, counts, stats = payload
                 break
             if writer is None:
                 writer = open_writer(output_path)
-            for prep in payload:
-                if t_first is None:
-                    t_first = prep.t
-                for m in finish(state, prep, 0.0).frames:
-                    writer.on_message_received(m)
+            if t_first is None and payload:
+                t_first = payload[0].t
+            _write(writer, proc.finish(payload))
             t_last = max(t_last, t)
             if progress is not None and t_first is not None:
-                progress(t_last - t_first, state.counters["cycles"])
+                progress(t_last - t_first, proc.stats["cycles"])
         if writer is None:
             writer = open_writer(output_path)
-    except BaseException:
-        child.terminate()  # it may be blocked on a full pipe: do not wait for it
-        raise
     finally:
         if writer is not None:
             writer.stop()
-        child.join(timeout=10)
-        if child.is_alive():
-            child.terminate()
-            child.join()
-    state.counters["frames_in"] = n_in
-    state.assembler.counts.update(counts)
-    state.assembler.stats.update(stats)
+    _merge_input_counters(proc, *payload)
     span = t_last - (t_first if t_first is not None else t_last)
-    return ReplaySummary(state.stats, span, time.perf_counter() - wall0,
+    return ReplaySummary(proc.stats, span, time.perf_counter() - wall0,
                          time.process_time() - cpu0)
 
 
-def _prepend(first: can.Message, rest: Iterator[can.Message]) -> Iterator[can.Message]:
+def _merge_input_counters(proc: FrameProcessor, frames_in: int, counts, stats) -> None:
+    """The first half's counters (frames in, rejections, assembler events) into ``proc``."""
+    proc.state.counters["frames_in"] = frames_in
+    proc.state.assembler.counts.update(counts)
+    proc.state.assembler.stats.update(stats)
+
+
+def _write(writer, results) -> None:
+    for r in results:
+        for m in r.frames:
+            writer.on_message_received(m)
+
+
+def _prepend(first: T, rest: Iterator[T]) -> Iterator[T]:
     yield first
     yield from rest
 
@@ -289,8 +335,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="log of the frames vdyn sends; format from the suffix")
     p.add_argument("--config", default=None, help="TOML configuration (default: built-in)")
     p.add_argument("--all", action="store_true", help="also copy the input frames")
-    p.add_argument("--backend", choices=("numba", "numpy"), default=None,
-                   help="estimator bank backend (default: numba when available)")
+    p.add_argument("--backend", choices=("numba", "numpy"), default="numba",
+                   help="estimator bank: numba (compiled kernels, default) or numpy (the "
+                        "reference filters, same results)")
     p.add_argument("--jobs", type=int, choices=(1, 2), default=0,
                    help="1: one process; 2: read+check+cycles and estimate+write in two "
                         "processes (same output; default 2 on a multi-core machine)")

@@ -1,4 +1,5 @@
-"""Real-time helpers of the gateway shell: BLAS threads, CPU affinity, SCHED_FIFO, mlockall,
+"""Real-time helpers of the gateway shell: BLAS threads (:mod:`vdyn.estimator.blas`, re-exported
+here for the shell and the lab), CPU affinity, SCHED_FIFO, mlockall,
 garbage collection off the hot path, and the per-cycle latency record.
 
 Every option is applied *when permitted* and reported; none is fatal. On the car the systemd
@@ -11,7 +12,6 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import gc
-import glob
 import logging
 import os
 import sys
@@ -19,19 +19,11 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from vdyn.estimator.blas import BLAS_ENV as BLAS_ENV  # re-exported: the shell's names
+from vdyn.estimator.blas import limit_blas_threads as limit_blas_threads
+from vdyn.estimator.blas import single_thread_env as single_thread_env
 
 log = logging.getLogger(__name__)
-
-BLAS_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS",
-            "NUMEXPR_NUM_THREADS", "NUMBA_NUM_THREADS", "VECLIB_MAXIMUM_THREADS")
-
-
-def single_thread_env(env: dict[str, str] | None = None) -> dict[str, str]:
-    """``env`` (default: a copy of os.environ) with every BLAS/OpenMP pool set to one thread;
-    for child processes, which read these before numpy loads."""
-    out = dict(os.environ if env is None else env)
-    out.update({k: "1" for k in BLAS_ENV})
-    return out
 
 
 def skip_scipy_linalg() -> bool:
@@ -45,27 +37,6 @@ def skip_scipy_linalg() -> bool:
         return False
     sys.modules["scipy.linalg"] = None  # type: ignore[assignment]   # import raises ImportError
     return True
-
-
-def limit_blas_threads() -> bool:
-    """One BLAS thread: the env vars (for anything not loaded yet) and, since numpy is already
-    imported here, numpy's bundled OpenBLAS through its ``*_set_num_threads*`` symbol.
-    True when the running OpenBLAS was told."""
-    for key in BLAS_ENV:
-        os.environ[key] = "1"
-    libs = glob.glob(os.path.join(os.path.dirname(np.__file__) + ".libs", "*openblas*.so*"))
-    for path in libs:
-        try:
-            lib = ctypes.CDLL(path)
-        except OSError:
-            continue
-        for name in ("scipy_openblas_set_num_threads64_", "openblas_set_num_threads64_",
-                     "openblas_set_num_threads"):
-            fn = getattr(lib, name, None)
-            if fn is not None:
-                fn(ctypes.c_int(1))
-                return True
-    return False
 
 
 def apply_realtime(affinity: tuple[int, ...] = (), priority: int = 0,

@@ -7,7 +7,9 @@ READY=1: filters compiled and warm, bus open), ``vdyn monitor`` when stdout is a
 as the unit runs the service, and the rig above them at 30, as a HIL rig's plant preempts;
 normal scheduling otherwise). It ends with the rig's R² table and the latency summary of both
 the rig (from VDYN_STATUS) and the gateway (its own record), and stops every child by PID,
-also on Ctrl-C or an error. Without a terminal (CI) it runs the same, without the monitor.
+also on Ctrl-C, SIGTERM or an error (each child runs in its own process group, see
+``vdyn.hil.children``). Without a terminal (CI) it runs the same, without the monitor. It
+needs python-can-remote, the "lab" extra.
 
 :class:`Lab` is the same orchestration for the live benchmark and the HIL tests.
 """
@@ -16,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import signal
 import socket
 import subprocess
@@ -27,59 +28,40 @@ import time
 from pathlib import Path
 from typing import Any
 
-from vdyn.gateway.rt import proc_usage, single_thread_env
+from vdyn.gateway.rt import proc_usage
+from vdyn.hil.children import VDYN, Children, free_port
 
 from vdyn.errors import HilError
-
-VDYN = [sys.executable, "-m", "vdyn"]
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+from vdyn.extras import require
 
 
-class Lab:
+class Lab(Children):
     """Broker + gateway (+ monitor) + rig as child processes in ``workdir``; a context manager
-    that stops every child by PID on exit."""
+    that stops every child by PID on exit (:class:`~vdyn.hil.children.Children`)."""
 
     def __init__(self, workdir: Path, prefix: str = "vdyn/demo", zenoh: bool = True,
                  extra_config: str = "", priority: int = 20) -> None:
+        super().__init__()
         self.workdir = Path(workdir)
-        self.children: list[subprocess.Popen[str]] = []
-        self.env = single_thread_env()
-        self.env["PYTHONUNBUFFERED"] = "1"
         self.zenoh_port = free_port() if zenoh else None
         self.prefix, self.extra = prefix, extra_config
         self.priority = priority       # SCHED_FIFO for broker and gateway loop when permitted
         # the vehicle above the service, as a HIL rig's plant runs: its deadlines preempt
         self.rig_priority = min(priority + 10, 99) if priority else 0
         self.config: Path | None = None
+        self.url: str | None = None
         self.broker: subprocess.Popen[str] | None = None
         self.gateway: subprocess.Popen[str] | None = None
+        self._notify: socket.socket | None = None
+        self.notes: list[str] = []
 
-    def __enter__(self) -> Lab:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop_all()
-
-    def start(self, args: list[str], **kw: Any) -> subprocess.Popen[str]:
+    def vdyn(self, args: list[str], **kw: Any) -> subprocess.Popen[str]:
         """``vdyn ARGS`` as a child; stderr goes to ``<workdir>/<command>.err`` (a pipe
         nobody reads could fill up and block the child)."""
-        kw.setdefault("stdout", subprocess.PIPE)
-        log = None
-        if "stderr" not in kw:
-            log = kw["stderr"] = open(self.workdir / f"{args[0]}.err", "a")  # noqa: SIM115
-        try:
-            proc = subprocess.Popen([*VDYN, *args], text=True, env=kw.pop("env", self.env),
-                                    **kw)
-        finally:
-            if log is not None:
-                log.close()                                # the child holds its own copy
-        self.children.append(proc)
-        return proc
+        if "stderr" in kw:
+            return self.start([*VDYN, *args], **kw)
+        with open(self.workdir / f"{args[0]}.err", "a") as log:   # the child keeps a copy
+            return self.start([*VDYN, *args], stderr=log, **kw)
 
     def errors(self, command: str) -> str:
         """The last lines a child wrote to stderr."""
@@ -88,28 +70,13 @@ class Lab:
         except OSError:
             return ""
 
-    def stop(self, proc: subprocess.Popen[str] | None, timeout: float = 3.0) -> int | None:
-        if proc is None:
-            return None
-        if proc.poll() is None:
-            try:
-                os.kill(proc.pid, signal.SIGTERM)
-                proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                os.kill(proc.pid, signal.SIGKILL)
-                proc.wait(5)
-            except ProcessLookupError:
-                pass
-        return proc.returncode
-
     def stop_all(self) -> None:
-        for proc in reversed(self.children):
-            self.stop(proc)
-        if getattr(self, "_notify", None) is not None:
+        super().stop_all()
+        if self._notify is not None:
             self._notify.close()
 
     def start_broker(self, port: int = 0) -> str:
-        self.broker = self.start(["broker", "--port", str(port), "--priority",
+        self.broker = self.vdyn(["broker", "--port", str(port), "--priority",
                                   str(self.priority)])
         url = self.broker.stdout.readline().strip()
         if not url.startswith("ws://127.0.0.1:"):
@@ -139,10 +106,9 @@ class Lab:
         self._notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
         self._notify.bind(path)
         self._notify.settimeout(0.2)
-        self.notes: list[str] = []
         threading.Thread(target=self._read_notes, daemon=True).start()
         env = dict(self.env, NOTIFY_SOCKET=path)
-        self.gateway = self.start(["gateway", "--config", str(self.config), "--json"], env=env)
+        self.gateway = self.vdyn(["gateway", "--config", str(self.config), "--json"], env=env)
         end = time.monotonic() + ready_timeout
         while time.monotonic() < end:
             if any(n.split("\n")[0] == "READY=1" for n in self.notes):
@@ -163,7 +129,7 @@ class Lab:
                 return
 
     def run_rig(self, scenario: str, duration: float, timeout: float = 300.0) -> dict[str, Any]:
-        rig = self.start(["rig", scenario, "--config", str(self.config), "--duration",
+        rig = self.vdyn(["rig", scenario, "--config", str(self.config), "--duration",
                           str(duration), "--priority", str(self.rig_priority), "--json"])
         out, _ = rig.communicate(timeout=timeout)
         if rig.returncode != 0:
@@ -190,7 +156,7 @@ def demo(scenario: str, duration: float, monitor: bool) -> tuple[dict[str, Any],
               file=sys.stderr, flush=True)
         lab.start_gateway()
         if monitor:
-            lab.start(["monitor", "--config", str(lab.config)], stdout=None, stderr=None)
+            lab.vdyn(["monitor", "--config", str(lab.config)], stdout=None, stderr=None)
         print(f"vdyn demo: rig {scenario} for {duration} s in real time ...", file=sys.stderr,
               flush=True)
         res = lab.run_rig(scenario, duration)
@@ -206,8 +172,14 @@ def demo(scenario: str, duration: float, monitor: bool) -> tuple[dict[str, Any],
     return res, summary
 
 
+def _terminated(signum: int, frame: object) -> None:
+    raise SystemExit(128 + signum)        # unwinds through Lab.__exit__: children stopped
+
+
 def run(args: argparse.Namespace) -> int:
+    require("can_remote", "vdyn demo")    # the broker and the rig's bus: the "lab" extra
     monitor = sys.stdout.isatty() and not args.no_monitor
+    signal.signal(signal.SIGTERM, _terminated)
     res, summary = demo(args.scenario, args.duration, monitor)
     if args.json:
         print(json.dumps({"rig": res, "gateway": summary}))

@@ -28,6 +28,7 @@ from vdyn.hil.tune import DATA, INITIAL_Q
 
 from vdyn.config import Config, load_config
 from vdyn.errors import HilError
+from vdyn.extras import require
 
 
 @dataclass(frozen=True)
@@ -141,6 +142,8 @@ def print_tables(t2: dict, t4: dict) -> None:
 
 
 def run_command(args: argparse.Namespace) -> int:
+    if args.plots:
+        require("matplotlib", "vdyn eval --plots")     # before the runs, not after them
     config = load_config(args.config)
     rep = Reporter(8)
     keep: dict | None = {} if args.plots else None

@@ -10,16 +10,21 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+from vdyn.extras import require
 
 CORNER = 0  # FL
 
 
-def _fig5(path: Path, keep: dict) -> Path:
+def pyplot() -> Any:
+    """matplotlib's pyplot on the file-only Agg backend (the "plots" extra)."""
+    matplotlib = require("matplotlib", "vdyn eval --plots")
+    matplotlib.use("Agg")
+    return require("matplotlib.pyplot", "vdyn eval --plots")
+
+
+def _fig5(plt: Any, path: Path, keep: dict) -> Path:
     fig, axes = plt.subplots(2, 1, figsize=(10, 6.5))
     _, _, sweep, ekf = keep["EKF_opt"]
     _, _, _, srukf = keep["SRUKF_opt"]
@@ -40,7 +45,7 @@ def _fig5(path: Path, keep: dict) -> Path:
     return path
 
 
-def _fig6(path: Path, keep: dict) -> Path:
+def _fig6(plt: Any, path: Path, keep: dict) -> Path:
     run, plain = keep["SRUKF"]
     run3, xo3 = keep["SRUKF_xo_3"]
     t = run.t
@@ -53,11 +58,11 @@ def _fig6(path: Path, keep: dict) -> Path:
         ax.plot(t[sel], xo3[key][sel, CORNER], "C0", lw=0.8, label="SR-UKF_xo setup 3")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-    return _finish(fig, axes, "Obstacle crossing (bump, pothole, curb up, curb down), front left",
-                   path)
+    title = "Obstacle crossing (bump, pothole, curb up, curb down), front left"
+    return _finish(plt, fig, axes, title, path)
 
 
-def _road(path: Path, keep: dict) -> Path:
+def _road(plt: Any, path: Path, keep: dict) -> Path:
     road, est, _, _ = keep["SRUKF_opt"]
     t = road.t
     sel = (t > 10.0) & (t < 14.0)
@@ -67,10 +72,10 @@ def _road(path: Path, keep: dict) -> Path:
         ax.plot(t[sel], est[key][sel, CORNER], "C0", lw=0.8, label="SR-UKF_opt")
         ax.set_ylabel(key)
         ax.grid(alpha=0.3)
-    return _finish(fig, axes, f"Stochastic road {road.scenario.name}, front left", path)
+    return _finish(plt, fig, axes, f"Stochastic road {road.scenario.name}, front left", path)
 
 
-def _finish(fig, axes, title: str, path: Path) -> Path:
+def _finish(plt: Any, fig: Any, axes: Any, title: str, path: Path) -> Path:
     """Title, legend, time axis; save the figure to ``path`` and close it."""
     axes[0].set_title(title)
     axes[0].legend(loc="upper right")
@@ -83,7 +88,8 @@ def _finish(fig, axes, title: str, path: Path) -> Path:
 
 def write_all(directory: Path, keep: dict) -> list[Path]:
     """Write the three figures into ``directory`` (created); returns their paths."""
+    plt = pyplot()
     directory.mkdir(parents=True, exist_ok=True)
-    return [_fig5(directory / "fig5_sweep_tire_force.png", keep),
-            _fig6(directory / "fig6_obstacle.png", keep),
-            _road(directory / "table2_road.png", keep)]
+    return [_fig5(plt, directory / "fig5_sweep_tire_force.png", keep),
+            _fig6(plt, directory / "fig6_obstacle.png", keep),
+            _road(plt, directory / "table2_road.png", keep)]

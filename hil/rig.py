@@ -14,14 +14,17 @@ answered by four VDYN frames (``unanswered``) plus cycles whose gateway latency 
 received -> output frames handed to the bus, ``VDYN_STATUS.ProcTime``) exceeded one period
 (``gateway_overruns``). The rig's own deadline misses (``missed_sends``: cycles it sent more than
 one period late, when the machine stalled the stimulus) say how well the 250 Hz stimulus was kept
-and are reported apart: a real vehicle's sensors do not stall, and the stamps carry the sampling
+and are reported apart, with the missed cycles that fell within two cycles of a send of the rig
+more than a quarter period late (``missed_while_rig_held``: the machine held the rig, and so the
+service, then): a real vehicle's sensors do not stall, and the stamps carry the sampling
 instants whatever the send time. So is the round trip through the bus (``response_us``,
 ``late_answers``: answers seen by the rig more than one period after the cycle was sent): over
 ``vdyn broker`` it is the transport of the lab (pure-Python websockets through a third process),
 not the service; on SocketCAN it is microseconds. ``--json`` prints one object:
 ``cycles_sent``, ``estimates_received``, ``r2`` (means over corners), ``r2_corners``,
 ``gateway_latency_us`` {p50, p99, max}, ``missed_cycles``, ``unanswered``, ``gateway_overruns``,
-``missed_sends``, ``late_answers``, ``response_us`` (rig-measured round trip through the bus),
+``missed_sends``, ``late_answers``, ``missed_while_rig_held``, ``response_us`` (rig-measured
+round trip through the bus),
 ``answered_share``, ``invalid_after_convergence``, ``send_late_us``.
 """
 
@@ -41,26 +44,30 @@ import can
 import numpy as np
 from vdyn.estimator.params import CORNERS
 from vdyn.gateway.codec import Codec
+from vdyn.gateway.status import CornerStatus
 from vdyn.hil.metrics import r2
 
 from vdyn.config import load_config
 from vdyn.errors import HilError
+from vdyn.extras import require
 
 SIGNALS = ("body_vel", "wheel_vel", "tire_force")
 DBC_SIGNALS = {"body_vel": "BodyVel", "wheel_vel": "WheelVel", "tire_force": "TireForce"}
-INVALID = 2
+HELD = 0.25  # of a period: a send this late means the machine held the rig (see rig_held)
 
 
 @dataclass
 class Estimates:
     """Decoded VDYN frames per cycle: ``values[signal]`` (N, 4) NaN where none came,
-    ``status`` (N, 4) (-1 none), ``latency_us`` from VDYN_STATUS (one per status frame)."""
+    ``status`` (N, 4) (-1 none), ``latency_us`` from VDYN_STATUS (one per status frame;
+    ``latency_at`` the same by cycle)."""
 
     values: dict[str, np.ndarray]
     status: np.ndarray
     latency_us: list[float]
     received: int
     answer_time: np.ndarray  # (N,) latest arrival (monotonic) of the cycle's VDYN_xx frames
+    latency_at: np.ndarray | None = None  # (N,) the cycle's VDYN_STATUS ProcTime, NaN if none
 
     @property
     def answered(self) -> np.ndarray:
@@ -80,6 +87,7 @@ def collect(frames: Iterable[can.Message], base: float, n: int, dt: float,
     latency: list[float] = []
     received = 0
     answer = np.full(n, np.nan)
+    latency_at = np.full(n, np.nan)
     for j, msg in enumerate(frames):
         corner = ids.get(msg.arbitration_id)
         k = int(round((msg.timestamp - base) / dt))
@@ -87,6 +95,7 @@ def collect(frames: Iterable[can.Message], base: float, n: int, dt: float,
             continue
         if corner is None:
             latency.append(float(codec.decode(msg)["ProcTime"]))
+            latency_at[k] = np.fmax(latency_at[k], latency[-1])
             continue
         doc = codec.decode(msg)
         received += 1
@@ -95,7 +104,7 @@ def collect(frames: Iterable[can.Message], base: float, n: int, dt: float,
         status[k, corner] = int(doc["Status"])
         if arrivals is not None:
             answer[k] = arrivals[j] if np.isnan(answer[k]) else max(answer[k], arrivals[j])
-    return Estimates(values, status, latency, received, answer)
+    return Estimates(values, status, latency, received, answer, latency_at)
 
 
 def score(truth: Any, t: np.ndarray, est: Estimates, skip: float) -> dict[str, list[float]]:
@@ -164,6 +173,8 @@ def run_rig(scenario: str, config_path: str | None, duration: float, seed: int |
     """Simulate ``scenario``, drive it on the bus of the config, score the answers;
     ``priority``: SCHED_FIFO for the real-time part when permitted."""
     config = load_config(config_path)
+    if config.can.get("interface") == "remote":           # vdyn broker's bus: the "lab" extra
+        require("can_remote", "vdyn rig")
     from vdyn.hil.simulate import simulate
     sim = simulate(scenario, duration, config, seed)
     bus = can.Bus(**dict(config.can))
@@ -211,23 +222,43 @@ def drive(bus: can.BusABC, sim: Any, dt: float, skip: float,
             "r2": {s: float(np.mean(v)) for s, v in r2s.items()},
             "r2_corners": {s: dict(zip(CORNERS, v, strict=True)) for s, v in r2s.items()},
             "gateway_latency_us": percentiles(est.latency_us),
-            **deadlines(late, response, est.answered, est.latency_us, dt),
+            **deadlines(late, response, est.answered, est.latency_us, dt, est.latency_at),
             "response_us": percentiles(list(response[np.isfinite(response)] * 1e6)),
             "send_late_us": {"p99": float(np.percentile(late, 99) * 1e6),
                              "max": float(late.max() * 1e6)},
-            "invalid_after_convergence": int(np.sum(est.status[after] == INVALID))}
+            "invalid_after_convergence": int(np.sum(est.status[after] == CornerStatus.INVALID))}
+
+
+def rig_held(late: np.ndarray, dt: float, around: int = 2) -> np.ndarray:
+    """The cycles within ``around`` cycles of one the rig itself sent more than a quarter
+    period late (``late``, s): the machine held the rig, so it held the service too. The
+    rig's absolute-deadline sleep keeps its sends within about 0.15 ms otherwise (p99)."""
+    held = np.asarray(late) > HELD * dt
+    near = held.copy()
+    for shift in range(1, around + 1):
+        near[shift:] |= held[:-shift]
+        near[:-shift] |= held[shift:]
+    return near
 
 
 def deadlines(late: np.ndarray, response: np.ndarray, answered: np.ndarray,
-              latency_us: Sequence[float], dt: float) -> dict[str, int]:
+              latency_us: Sequence[float], dt: float,
+              latency_at: np.ndarray | None = None) -> dict[str, int]:
     """The missed cycles (see the module docstring): cycles not ``answered`` by four VDYN
     frames plus gateway latencies over a period; the rig's late sends and the bus round trips
-    (``response``, s, NaN when no answer came) over a period apart."""
-    unanswered = int(np.sum(~np.asarray(answered, dtype=bool)))
+    (``response``, s, NaN when no answer came) over a period apart; and how many of the missed
+    cycles fell where the rig itself was held (:func:`rig_held`; ``latency_at``: the latency
+    by cycle, NaN where none came)."""
+    answered = np.asarray(answered, dtype=bool)
+    unanswered = int(np.sum(~answered))
     overruns = int(np.sum(np.asarray(latency_us, dtype=float) > dt * 1e6))
+    held = rig_held(late, dt)
+    over_at = (np.zeros(len(answered), dtype=bool) if latency_at is None
+               else np.nan_to_num(latency_at) > dt * 1e6)
     return {"missed_cycles": unanswered + overruns, "unanswered": unanswered,
             "gateway_overruns": overruns, "missed_sends": int(np.sum(late > dt)),
-            "late_answers": int(np.sum(response > dt))}
+            "late_answers": int(np.sum(response > dt)),
+            "missed_while_rig_held": int(np.sum(~answered & held) + np.sum(over_at & held))}
 
 
 def print_report(res: dict[str, Any], out: Any = sys.stdout) -> None:

@@ -199,13 +199,6 @@ def obstacle_tracks(obstacles: Sequence[Obstacle], s_min: float, s_max: float,
     return out[0], out[1]
 
 
-def resample(track: Track, s0: float, dx: float, size: int) -> Track:
-    """The track on another grid (to add an obstacle track to a random one)."""
-    s = s0 + dx * np.arange(size)
-    h, d = track.at(s)
-    return Track(s0, dx, h, d)
-
-
 # --- what the wheels see ----------------------------------------------------------------------
 
 @dataclass(frozen=True)

@@ -54,14 +54,11 @@ def estimator_config(config: Config, kind: str | None = None,
     return replace(config, estimator=est)
 
 
-def make_bank(config: Config, backend: str = "numba"):
-    """An EstimatorBank for the config, numba when the compiled kernels are available."""
+def make_bank(config: Config):
+    """The config's EstimatorBank on its compiled (numba) kernels, warm."""
     from vdyn.estimator.bank import EstimatorBank
 
-    try:
-        bank = EstimatorBank(config.estimator, config.corners, backend=backend)
-    except ImportError:  # compiled kernels not built in this tree
-        bank = EstimatorBank(config.estimator, config.corners, backend="numpy")
+    bank = EstimatorBank(config.estimator, config.corners, backend="numba")
     bank.warm_up()
     return bank
 
@@ -76,9 +73,9 @@ def bank_inputs(run: SimRun, config: Config) -> tuple[Array, Array, Array]:
     return y, held, sv.obstacle_vel
 
 
-def run_bank(run: SimRun, config: Config, backend: str = "numba") -> Estimates:
+def run_bank(run: SimRun, config: Config) -> Estimates:
     """Step the bank over the run's sensor values (all measurements valid)."""
-    bank = make_bank(config, backend)
+    bank = make_bank(config)
     y, speed, xd_o = bank_inputs(run, config)
     n = run.t.size
     out = np.empty((3, n, 4))
@@ -100,7 +97,6 @@ def run_processor(run: SimRun, config: Config) -> Estimates:
     proc.warm_up()
     n = run.t.size
     out = np.zeros((3, n, 4))
-    resets = 0
     results = []
     for frames in run.cycle_frames:
         if frames:
@@ -120,8 +116,3 @@ def score(run: SimRun, est: Estimates, skip: float = SKIP,
     s = slice(int(round(skip / run.sample_time)), None)
     return {q: float(np.mean(r2_corners(run.truth[q][s], est[q][s]))) for q in quantities}
 
-
-def score_corners(run: SimRun, est: Estimates, skip: float = SKIP) -> dict[str, list[float]]:
-    """R^2 per corner (FL FR RL RR) per quantity."""
-    s = slice(int(round(skip / run.sample_time)), None)
-    return {q: r2_corners(run.truth[q][s], est[q][s]) for q in QUANTITIES}

@@ -81,7 +81,7 @@ def _event(kind: str, side: str, speed: int, height: float, length: float) -> Sc
 # Moderate obstacles, as the paper's observer is built for: its tire (eq. 6) never leaves the
 # road, so while a wheel flies no preview, timely or late, describes what the tire touches. At
 # twice these heights the tire is off the road in 2.9 % of the samples and setups 2 and 3 tie
-# on body velocity (README "Simulated world").
+# on body velocity (docs/lab.md "The simulated world").
 _TABLE4_EVENTS = (Obstacle("bump", 0.0, 0.03, 0.6, "both"),
                   Obstacle("pothole", 0.0, 0.02, 0.4, "both"),
                   Obstacle("curb", 0.0, 0.025, 0.0, "both"),

@@ -28,10 +28,11 @@ from dataclasses import dataclass, field
 import can
 import numpy as np
 from numpy.typing import NDArray
+from vdyn.estimator.lever_arm import RollPitchAcc, corner_accel, lever_arms
 from vdyn.estimator.params import CORNERS, Geometry
 from vdyn.hil.plant import PlantRun
 
-from vdyn.config import SensorConfig
+from vdyn.config import ChecksConfig, SensorConfig
 from vdyn.errors import HilError
 
 Array = NDArray[np.float64]
@@ -224,24 +225,20 @@ def build_frames(sv: SensorValues, sensors: SensorConfig, rng: np.random.Generat
 
 
 def corner_body_accel(sv: SensorValues, geometry: Geometry, sample_time: float,
-                      tau: float = 0.02, lever_arm: bool = True) -> Array:
-    """Body acceleration at each corner from the IMU (N, 4), as the frame processor forms it:
-    zdd_i = zdd_imu + (y_i - y_imu) phidd - (x_i - x_imu) thetadd (paper eq. 4 without the small
-    centripetal term), phidd and thetadd the backward differences of the rates through a
-    first-order low-pass of time constant ``tau`` (``checks.rate_filter_tau``). Without
-    ``lever_arm``: the paper's approximation, the IMU value at every corner."""
-    out = np.repeat(sv.imu_accel[:, None], 4, axis=1)
+                      tau: float = ChecksConfig.rate_filter_tau, lever_arm: bool = True) -> Array:
+    """Body acceleration at each corner from the IMU (N, 4), as the frame processor forms it
+    (:mod:`vdyn.estimator.lever_arm`, the same functions): paper eq. 4 (z), zdd_i = zdd_imu +
+    (y_i - y_imu) phidd - (x_i - x_imu) thetadd, phidd and thetadd the backward differences of
+    the rates through a first-order low-pass of time constant ``tau``
+    (``checks.rate_filter_tau``). Without ``lever_arm``: the paper's approximation, the IMU value
+    at every corner."""
     if not lever_arm:
-        return out
-    from scipy.signal import lfilter
-
-    a = sample_time / (tau + sample_time)
-    acc = []
-    for rate in (sv.roll_rate, sv.pitch_rate):
-        d = np.diff(rate, prepend=rate[0]) / sample_time
-        acc.append(lfilter([a], [1.0, a - 1.0], d))
-    x0, y0 = geometry.imu_position[0], geometry.imu_position[1]
-    for c, name in enumerate(CORNERS):
-        x, y = geometry.corner_position(name)
-        out[:, c] += (y - y0) * acc[0] - (x - x0) * acc[1]
-    return out
+        return np.repeat(sv.imu_accel[:, None], 4, axis=1)
+    rates = RollPitchAcc(sample_time, tau)
+    acc = np.empty((sv.t.size, 2))
+    for k, sample in enumerate(zip(sv.t.tolist(), sv.roll_rate.tolist(),
+                                   sv.pitch_rate.tolist(), strict=True)):
+        rates.update(*sample)
+        acc[k] = rates.acc
+    lever_x, lever_y = (np.array(v) for v in lever_arms(geometry))
+    return corner_accel(sv.imu_accel[:, None], acc[:, :1], acc[:, 1:], lever_x, lever_y)

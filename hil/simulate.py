@@ -117,7 +117,7 @@ def preview(excitation: roads.RoadInput | roads.RigInput, t: Array, setup: int,
             sample_time: float = 0.004) -> Array | None:
     """The OBSTACLE frame's xd_o for the paper's setups 1-3 (None: no obstacle sender): the mean
     obstacle velocity over the sample interval that ends at the frame's sampling instant
-    (README "Bus" and "Simulated world"), exact in setup 1, scaled by 0.5 in setup 2, also 50 ms
+    (docs/bus.md, docs/lab.md), exact in setup 1, scaled by 0.5 in setup 2, also 50 ms
     late in setup 3."""
     if setup == 0:
         return None

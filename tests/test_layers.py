@@ -9,7 +9,8 @@ docs/design.md §1::
     0  vdyn.errors, vdyn.extras, vdyn.dbc  the error tree, the extras check, the bus contract
 
 A module imports only from its own layer or lower ones (``vdyn`` itself, the application
-package's ``__init__``, counts as layer 4); no package has an import cycle; the estimator does not read vdyn's version from the application package.
+package's ``__init__``, counts as layer 4); no package has an import cycle; the estimator does
+not read vdyn's version from the application package.
 """
 
 from __future__ import annotations

@@ -106,7 +106,7 @@ class SensorConfig:
 @dataclass(frozen=True)
 class ChecksConfig:
     """Input checks and cycle formation of the frame processor (gateway/checks.py,
-    gateway/processor.py; README "Bus"). Times in s.
+    gateway/processor.py; docs/bus.md). Times in s.
 
     ``timeout_factor``: a message is lost after this many cycle times without a usable frame;
     ``max_delta_counter``: largest alive-counter step still accepted (frames lost between);
@@ -272,7 +272,10 @@ def config_from_dict(doc: Mapping[str, Any], source: str = "<dict>") -> Config:
 
 
 def load_config(path: str | Path | None) -> Config:
-    """Read a TOML configuration file; ``None`` gives the defaults."""
+    """Read a TOML configuration file; ``None`` gives the defaults.
+
+    ``estimator.fmu`` comes out resolved against the file's folder (docs/design.md §4), the
+    path every later step opens as it is."""
     if path is None:
         return Config()
     path = Path(path)
@@ -285,8 +288,15 @@ def load_config(path: str | Path | None) -> Config:
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: not valid TOML: {err}") from err
     config = config_from_dict(doc, str(path))
-    fmu = Path(config.estimator.fmu).expanduser()
-    if config.estimator.fmu and not fmu.is_absolute():  # estimator.fmu: relative to the file
+    if config.estimator.fmu:  # resolved here, once; the bank opens exactly this path
+        fmu = str(_relative_to_file(config.estimator.fmu, path))
         config = dataclasses.replace(config, estimator=dataclasses.replace(
-            config.estimator, fmu=str(path.parent / fmu)))
+            config.estimator, fmu=fmu))
     return config
+
+
+def _relative_to_file(name: str, source: Path) -> Path:
+    """A path named in the file ``source``: ``~`` expanded, a relative path taken relative to
+    the folder of ``source``, an absolute one as it is."""
+    path = Path(name).expanduser()
+    return path if path.is_absolute() else source.parent / path

@@ -8,8 +8,11 @@
      |    +-- FmuError        estimator/fmu: an FMU that cannot serve as the model
      +-- GatewayError         gateway/: bus, codec, service
      |    +-- DbcError        the DBC file does not fit the bus contract
+     |    +-- EncodeError     a value the codec cannot put in a frame (not finite, missing)
      |    +-- LogFormatError  an input that is not a CAN log python-can reads
+     |    +-- BrokerError     ``vdyn broker`` cannot start (port taken, python-can-remote missing)
      +-- HilError             hil/: the simulated world
+ +-- MissingExtraError    a command needs an optional extra that is not installed (exit code 2)
 
 Messages name the file, key or signal they are about, in cantools' style:
 ``gateway.toml: key "estimator.kind" must be one of ...``. In the 4 ms hot path a bad
@@ -47,9 +50,25 @@ class DbcError(GatewayError):
     """The DBC file does not satisfy the bus contract (docs/design.md §2)."""
 
 
+class EncodeError(GatewayError):
+    """A value that cannot be encoded into a frame (not finite, or a signal missing)."""
+
+
 class LogFormatError(GatewayError):
     """An input file that is not a CAN log python-can can read."""
 
 
+class BrokerError(GatewayError):
+    """The broker cannot start (port taken, python-can-remote missing)."""
+
+
 class HilError(VdynError):
     """Raised by hil/."""
+
+
+class MissingExtraError(VdynError, ImportError):
+    """A command needs an optional part of vdyn (an extra) that is not installed.
+
+    Raised by :func:`vdyn.extras.require` with the one line a user needs:
+    ``vdyn bench needs the "bench" extra: pip install "vdyn[bench]" (no module named 'filterpy')``.
+    """

@@ -10,59 +10,23 @@ on a loaded 2-core machine ~10x slower). Not a test module.
 from __future__ import annotations
 
 import argparse
-import ctypes
 import gc
-import glob
-import os
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from vdyn.estimator import quarter_car as qc
+from vdyn.estimator.bank import EstimatorBank
+from vdyn.estimator.blas import limit_blas_threads
+from vdyn.estimator.fmu.build import build_fmu
+from vdyn.estimator.fmu.instances import close_models, open_models
+from vdyn.estimator.model import NativeModel
 from vdyn.estimator.params import CORNERS, EstimatorConfig, VehicleParams
+from vdyn.estimator.stimulus import random_road
 
 T_S = 0.004
 SPEED = 15.0
-
-
-def limit_blas_threads() -> None:
-    """One thread in every OpenBLAS numpy and scipy ship (their wheels bundle one each)."""
-    for key in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[key] = "1"
-    import scipy
-
-    for pkg in (np, scipy):
-        for path in glob.glob(os.path.join(os.path.dirname(pkg.__file__) + ".libs",
-                                           "*openblas*.so*")):
-            try:
-                lib = ctypes.CDLL(path)
-            except OSError:
-                continue
-            for name in ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads",
-                         "openblas_set_num_threads64_", "openblas_set_num_threads"):
-                fn = getattr(lib, name, None)
-                if fn is not None:
-                    fn(ctypes.c_int(1))
-                    break
-
-
-def road_measurements(p: VehicleParams, n: int, seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
-    """y (n, 4, 3) and xd_o (n, 4) of four corners on a random road (RK4 of the native model)."""
-    rng = np.random.default_rng(seed)
-    x = np.zeros((4, 5))
-    u = np.zeros(4)
-    ys = np.empty((n, 4, 3))
-    us = np.empty((n, 4))
-    for k in range(n):
-        u = 0.9 * u + 0.1 * rng.normal(0.0, 0.5, 4)
-        for c in range(4):
-            x[c] = qc.rk4_step(x[c], SPEED, u[c], p, T_S)
-            ys[k, c] = qc.measurements(x[c], SPEED, u[c], p)
-        us[k] = u
-    ys += rng.normal(0.0, 1.0, ys.shape) * np.array([0.3, 0.2, 0.001])
-    return ys, us
 
 
 def _time_bank(bank: Any, ys: np.ndarray, us: np.ndarray) -> dict[str, float]:
@@ -99,35 +63,24 @@ def _model_call_us(model: Any, n: int) -> float:
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """The ``fmu_srukf`` section: cycle µs (median, p99) and ratios to the native banks."""
-    from vdyn.estimator.bank import EstimatorBank
-    from vdyn.estimator.fmu import open_models
-    from vdyn.estimator.fmu.build import build_fmu
-    from vdyn.estimator.model import NativeModel
-
     limit_blas_threads()
     n = 300 if getattr(args, "quick", False) else 3000
     cfg = EstimatorConfig(kind="srukf")
     corners = [VehicleParams()] * len(CORNERS)
-    ys, us = road_measurements(corners[0], n)
+    ys, us = random_road(corners[0], n, SPEED, seed=1, sample_time=T_S)
     with tempfile.TemporaryDirectory(prefix="vdyn-bench-fmu-") as tmp:
         models = open_models(build_fmu(Path(tmp) / "quarter_car.fmu"), corners)
         try:
             fmu = _time_bank(EstimatorBank(cfg, corners, backend="numpy", models=models), ys, us)
             fmu["model_call_us"] = _model_call_us(models[0], 2000)
         finally:
-            for m in models:
-                m.close()
+            close_models(models)
     native = _time_bank(EstimatorBank(cfg, corners, backend="numpy"), ys, us)
     native["model_call_us"] = _model_call_us(NativeModel(corners[0]), 2000)
     out: dict[str, Any] = {"fmu_srukf": fmu, "fmu_baseline_numpy_srukf": native}
     fmu["ratio_to_native_numpy"] = round(fmu["cycle_us_median"] / native["cycle_us_median"], 3)
-    try:
-        compiled = _time_bank(EstimatorBank(cfg, corners, backend="numba"), ys, us)
-    except Exception as err:  # the compiled bank is another helper's; report, don't fail
-        out["fmu_baseline_numba_srukf"] = {"error": str(err)}
-    else:
-        out["fmu_baseline_numba_srukf"] = compiled
-        fmu["ratio_to_native_numba"] = round(
-            fmu["cycle_us_median"] / compiled["cycle_us_median"], 2)
+    compiled = _time_bank(EstimatorBank(cfg, corners, backend="numba"), ys, us)
+    out["fmu_baseline_numba_srukf"] = compiled
+    fmu["ratio_to_native_numba"] = round(fmu["cycle_us_median"] / compiled["cycle_us_median"], 2)
     fmu["target_us"] = 2000.0
     return out

@@ -14,32 +14,26 @@ import subprocess
 import tempfile
 import uuid
 import zipfile
-from importlib import resources
 from pathlib import Path
 from string import Template
 
 import fmpy
 from vdyn.estimator.fmu import contract as C
+from vdyn.estimator.fmu.build3 import model_description_fmi3
+from vdyn.estimator.fmu.shipped import (
+    DEFAULT_ORDER,
+    MODEL_SOURCES,
+    SRC,
+    WRAPPERS,
+    units_xml,
+    vdyn_version,
+)
 from vdyn.estimator.params import VehicleParams
 
-from vdyn import __version__
 from vdyn.errors import FmuError
 
-# package data (src/*.c, *.h, *.xml, QuarterCar.mo), inside the wheel
-SRC = Path(str(resources.files("vdyn.estimator.fmu") / "src"))
-MODEL_SOURCES = ("quarter_car.h", "quarter_car.c")
-WRAPPERS = {2: "fmi2_quarter_car.c", 3: "fmi3_quarter_car.c"}
-HEADERS = {2: ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"),
-           3: ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h")}
-DEFAULT_ORDER = (0, 1, 2, 3, 4)
 _GUID_SLOT = "@GUID@"
 CFLAGS = ("-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wextra", "-ffp-contract=off")
-
-# SI base-unit exponents of the units the variables use
-UNITS_SI = {"m": {"m": 1}, "m/s": {"m": 1, "s": -1}, "m/s2": {"m": 1, "s": -2},
-          "N": {"kg": 1, "m": 1, "s": -2}, "kg": {"kg": 1}, "N/m": {"kg": 1, "s": -2},
-          "N.s/m": {"kg": 1, "s": -1}, "1/m": {"m": -1}, "1": {}}
-
 
 def fmi_headers() -> Path:
     """FMPy's copy of the FMI standard headers."""
@@ -103,12 +97,6 @@ def _fmi2_variables(p: VehicleParams) -> tuple[list[str], dict[str, int]]:
     return out, index
 
 
-def unit_xml(name: str, exponents: dict[str, int]) -> str:
-    base = " ".join(f'{k}="{v}"' for k, v in exponents.items())
-    return f'    <Unit name="{name}"><BaseUnit {base}/></Unit>' if base else \
-        f'    <Unit name="{name}"/>'
-
-
 def model_description_fmi2(guid: str, params: VehicleParams | None = None,
                            state_order: tuple[int, ...] = DEFAULT_ORDER) -> str:
     """``modelDescription.xml`` of the shipped FMU, starts = ``params`` (default: ROMO);
@@ -118,12 +106,11 @@ def model_description_fmi2(guid: str, params: VehicleParams | None = None,
     def unknowns(names: tuple[str, ...]) -> str:
         return "\n".join(f'      <Unknown index="{index[n]}"/>' for n in names)
 
-    units = "\n".join(unit_xml(u, e) for u, e in UNITS_SI.items())
     files = "\n".join(f'      <File name="{f}"/>' for f in (MODEL_SOURCES[1], WRAPPERS[2]))
     template = Template((SRC / "modelDescription2.xml").read_text(encoding="utf-8"))
     return template.substitute(
-        guid=guid, version=__version__, model_identifier=C.MODEL_IDENTIFIER,
-        source_files=files, units=units, variables="\n".join(variables),
+        guid=guid, version=vdyn_version(), model_identifier=C.MODEL_IDENTIFIER,
+        source_files=files, units=units_xml(), variables="\n".join(variables),
         outputs=unknowns(C.OUTPUTS),
         derivatives=unknowns(tuple(C.DERIVATIVES[k] for k in state_order)),
         initial_unknowns=unknowns(C.OUTPUTS + C.DERIVATIVES))
@@ -164,7 +151,6 @@ def build_fmu(output: str | Path, fmi_version: int = 2,
     if fmi_version == 2:
         xml = model_description_fmi2(_GUID_SLOT, state_order=state_order)
     else:
-        from vdyn.estimator.fmu.build3 import model_description_fmi3
         xml = model_description_fmi3(_GUID_SLOT, state_order=state_order)
     guid = _guid(fmi_version, xml)
     xml = xml.replace(_GUID_SLOT, guid)

@@ -9,10 +9,8 @@ from __future__ import annotations
 from string import Template
 
 from vdyn.estimator.fmu import contract as C
-from vdyn.estimator.fmu.build import DEFAULT_ORDER, SRC, UNITS_SI, unit_xml
+from vdyn.estimator.fmu.shipped import DEFAULT_ORDER, SRC, units_xml, vdyn_version
 from vdyn.estimator.params import VehicleParams
-
-from vdyn import __version__
 
 VR_TIME = 1000
 
@@ -71,7 +69,7 @@ def model_description_fmi3(guid: str, params: VehicleParams | None = None,
     initial += [f'    <InitialUnknown valueReference="{C.VR_DER + k}"/>' for k in range(5)]
     template = Template((SRC / "modelDescription3.xml").read_text(encoding="utf-8"))
     return template.substitute(
-        guid=guid, version=__version__, model_identifier=C.MODEL_IDENTIFIER,
-        units="\n".join(unit_xml(u, e) for u, e in UNITS_SI.items()),
+        guid=guid, version=vdyn_version(), model_identifier=C.MODEL_IDENTIFIER,
+        units=units_xml(),
         variables="\n".join(_variables(params or VehicleParams())),
         structure="\n".join(outputs + ders + initial))

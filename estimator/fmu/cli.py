@@ -16,9 +16,11 @@ def _build(args: argparse.Namespace) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
+    from vdyn.estimator.fmu import tempdirs
     from vdyn.estimator.fmu.loader import open_fmu
 
     spec = open_fmu(args.fmu)
+    tempdirs.remove(spec.unzipdir)  # checked, not used
     print(f"{spec.path}: FMI {spec.fmi_version} Model Exchange, model identifier "
           f"{spec.model_identifier}, {spec.max_points} damper points: fits the vdyn contract")
     return 0

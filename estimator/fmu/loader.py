@@ -10,10 +10,7 @@ references the model backend caches.
 
 from __future__ import annotations
 
-import atexit
 import os
-import shutil
-import tempfile
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +19,7 @@ from typing import Any
 import fmpy
 from fmpy.model_description import ModelDescription, ModelVariable, read_model_description
 from vdyn.estimator.fmu import contract as C
+from vdyn.estimator.fmu import tempdirs
 
 from vdyn.errors import FmuError
 
@@ -46,9 +44,6 @@ class FmuSpec:
     vr_n_points: int
     vr_damper_v: tuple[int, ...]
     vr_damper_f: tuple[int, ...]
-    provides_directional_derivative: bool
-    vr_states: tuple[int, ...]
-    vr_derivatives: tuple[int, ...]
     damper_array: int = 0  # 0: scalars damper_velocity[k]; N: one FMI 3 array of N elements
     once_per_process: bool = False  # canBeInstantiatedOnlyOncePerProcess
 
@@ -58,7 +53,10 @@ class FmuSpec:
 
 
 def open_fmu(path: str | Path) -> FmuSpec:
-    """Check ``path`` against the contract, extract it and return its :class:`FmuSpec`."""
+    """Check ``path`` against the contract, extract it and return its :class:`FmuSpec`.
+
+    The extraction folder lives until :func:`vdyn.estimator.fmu.tempdirs.remove` (called by
+    :func:`vdyn.estimator.fmu.close_models`) or the end of the process."""
     path = Path(path)
     _check_file(path)
     md = _read_description(path)
@@ -66,7 +64,11 @@ def open_fmu(path: str | Path) -> FmuSpec:
     _check_model_exchange(path, md)
     spec = _check_variables(path, md, version)
     unzipdir = _extract(path)
-    _check_binary(path, unzipdir, md, version)
+    try:
+        _check_binary(path, unzipdir, md, version)
+    except FmuError:
+        tempdirs.remove(unzipdir)
+        raise
     return FmuSpec(path=path, unzipdir=unzipdir, fmi_version=version, **spec)
 
 
@@ -126,8 +128,8 @@ def _require(path: Path, vs: dict[str, ModelVariable], names: tuple[str, ...],
     return [vs[n].valueReference for n in names]
 
 
-def _states(path: Path, md: ModelDescription) -> tuple[tuple[int, ...], list[int], list[int]]:
-    """The permutation FMU state order -> vdyn order, and the state/derivative references."""
+def _states(path: Path, md: ModelDescription) -> tuple[int, ...]:
+    """The permutation FMU state order -> vdyn order of the continuous states."""
     order = [u.variable.derivative.name if u.variable.derivative else u.variable.name
              for u in md.derivatives]
     missing = [s for s in C.STATES if s not in order]
@@ -140,11 +142,7 @@ def _states(path: Path, md: ModelDescription) -> tuple[tuple[int, ...], list[int
         extra = ", ".join(f'"{s}"' for s in order if s not in C.STATES)
         raise FmuError(f"{path}: the FMU has {len(order)} continuous states, the contract 5 "
                        f"(extra: {extra})")
-    perm = tuple(C.STATES.index(s) for s in order)
-    by_state = {u.variable.derivative.name: u.variable for u in md.derivatives}
-    vr_x = [by_state[s].derivative.valueReference for s in C.STATES]
-    vr_der = [by_state[s].valueReference for s in C.STATES]
-    return perm, vr_x, vr_der
+    return tuple(C.STATES.index(s) for s in order)
 
 
 def _damper(path: Path, vs: dict[str, ModelVariable], base: str) -> tuple[list[int], int]:
@@ -169,7 +167,7 @@ def _damper(path: Path, vs: dict[str, ModelVariable], base: str) -> tuple[list[i
 
 def _check_variables(path: Path, md: ModelDescription, version: int) -> dict[str, Any]:
     vs = _by_name(md)
-    perm, vr_x, vr_der = _states(path, md)
+    perm = _states(path, md)
     inputs = _require(path, vs, C.INPUTS, "input")
     outputs = _require(path, vs, C.OUTPUTS, "output")
     params = _require(path, vs, C.PARAMETERS, "parameter")
@@ -188,18 +186,18 @@ def _check_variables(path: Path, md: ModelDescription, version: int) -> dict[str
     return dict(model_identifier=me.modelIdentifier, guid=md.guid or "", perm=perm,
                 vr_inputs=tuple(inputs), vr_outputs=tuple(outputs), vr_params=tuple(params),
                 vr_n_points=n.valueReference, vr_damper_v=tuple(dv), vr_damper_f=tuple(df),
-                provides_directional_derivative=bool(me.providesDirectionalDerivative),
-                vr_states=tuple(vr_x), vr_derivatives=tuple(vr_der), damper_array=nv,
+                damper_array=nv,
                 once_per_process=bool(me.canBeInstantiatedOnlyOncePerProcess))
 
 
 def _extract(path: Path) -> Path:
-    unzipdir = Path(tempfile.mkdtemp(prefix="vdyn-fmu-"))
-    atexit.register(shutil.rmtree, unzipdir, ignore_errors=True)
+    """The FMU unzipped into a fresh folder of :mod:`~vdyn.estimator.fmu.tempdirs`."""
+    unzipdir = tempdirs.extract_dir()
     try:
         with zipfile.ZipFile(path) as zf:
             zf.extractall(unzipdir)
     except (OSError, zipfile.BadZipFile) as err:
+        tempdirs.remove(unzipdir)
         raise FmuError(f"{path}: cannot extract the FMU: {err}") from err
     return unzipdir
 

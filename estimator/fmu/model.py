@@ -18,7 +18,6 @@ differences (11 more right-hand-side evaluations).
 from __future__ import annotations
 
 import ctypes
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -30,60 +29,60 @@ from fmpy.fmi2 import (
     fmi2CallbackFunctions,
     fmi2CallbackLoggerTYPE,
 )
-from vdyn.estimator.fmu import contract as C
+from fmpy.logging import addLoggerProxy
+from vdyn.estimator.fmu.fastcall import eval_rows
+from vdyn.estimator.fmu.fmi import (
+    FmuLog,
+    N,
+    P,
+    RawCalls,
+    raw_function,
+    set_parameters,
+    status_label,
+)
 from vdyn.estimator.fmu.loader import FmuSpec
+from vdyn.estimator.fmu.model3 import instantiate3
 from vdyn.estimator.params import VehicleParams
 from vdyn.estimator.quarter_car import N_X, Array
 
 from vdyn.errors import FmuError
 
-try:
-    from vdyn.estimator.fmu.fastcall import eval_rows
-except ImportError:  # numba missing: the ctypes loop does the same
-    eval_rows = None  # type: ignore[assignment]
 
-_P = ctypes.c_void_p
-_N = ctypes.c_size_t
-_STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
-
-
-class FmuLog:
-    """The FMU's log messages (kept, not printed); the last ones go into error messages."""
-
-    def __init__(self, size: int = 20) -> None:
-        self.size = size
-        self.messages: list[str] = []
-
-    def __call__(self, env: Any, instance: bytes, status: int, category: bytes,
-                 message: bytes) -> None:
-        label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
-        text = message.decode("utf-8", "replace") if message else ""
-        self.messages = [*self.messages[-self.size + 1:], f"[{label}] {text}"]
-
-    def tail(self) -> str:
-        return f"; the FMU says: {' '.join(self.messages[-3:])}" if self.messages else ""
-
-    def callbacks2(self) -> fmi2CallbackFunctions:
-        """FMI 2 callbacks with this logger (formatted by FMPy's native varargs proxy)."""
-        from fmpy.logging import addLoggerProxy
-
-        cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(self)
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        addLoggerProxy(ctypes.byref(cb))
-        return cb
+def _callbacks2(log: FmuLog) -> fmi2CallbackFunctions:
+    """FMI 2 callbacks with ``log`` as logger (formatted by FMPy's native varargs proxy)."""
+    cb = fmi2CallbackFunctions()
+    cb.logger = fmi2CallbackLoggerTYPE(log)
+    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    addLoggerProxy(ctypes.byref(cb))
+    return cb
 
 
-def _raw(dll: ctypes.CDLL, name: str, argtypes: list[Any]) -> Callable[..., int]:
-    """A fresh function pointer of the FMU's library with our own (address-only) signature."""
+def instantiate2(spec: FmuSpec, params: VehicleParams, name: str,
+                 log: FmuLog) -> tuple[FMU2Model, RawCalls]:
+    """Instantiate ``spec`` as FMI 2.0 instance ``name``, set ``params``, initialise, enter
+    continuous time mode; returns FMPy's FMU2Model and the instance's raw calls."""
+    fmu = FMU2Model(guid=spec.guid, unzipDirectory=str(spec.unzipdir),
+                    modelIdentifier=spec.model_identifier, instanceName=name)
+    fmu.instantiate(callbacks=_callbacks2(log))
     try:
-        f = dll[name]
-    except AttributeError as err:
-        raise FmuError(f"the FMU's binary does not export {name}") from err
-    f.argtypes = argtypes
-    f.restype = ctypes.c_int
-    return f
+        fmu.setupExperiment(startTime=0.0)
+        set_parameters(spec, params, fmu.setReal, fmu.setInteger)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        while fmu.newDiscreteStates()[0]:
+            pass
+        fmu.enterContinuousTimeMode()
+        calls = RawCalls(
+            component=fmu.component, fmi3=False,
+            set_states=raw_function(fmu.dll, "fmi2SetContinuousStates", [P, P, N]),
+            get_derivatives=raw_function(fmu.dll, "fmi2GetDerivatives", [P, P, N]),
+            set_real=raw_function(fmu.dll, "fmi2SetReal", [P, P, N, P]),
+            get_real=raw_function(fmu.dll, "fmi2GetReal", [P, P, N, P]))
+    except Exception:
+        fmu.freeInstance()
+        raise
+    return fmu, calls
 
 
 class FmuModel:
@@ -119,57 +118,24 @@ class FmuModel:
         self._last_u: tuple[float, float] | None = None
         self.log = FmuLog()
         self._fmu = self._instantiate()
-        self._fast = self._addresses() if compiled and eval_rows is not None else None
+        self._fast = self._addresses() if compiled else None
 
     # -- set-up (through FMPy) ---------------------------------------------------------------
 
     def _instantiate(self) -> Any:
-        s = self.spec
-        fmu: Any = None
+        """The FMI instance through FMPy (FMI 2 or 3), then its raw calls bound."""
+        setup = instantiate2 if self.spec.fmi_version == 2 else instantiate3
         try:
-            if s.fmi_version == 2:
-                fmu = FMU2Model(guid=s.guid, unzipDirectory=str(s.unzipdir),
-                                modelIdentifier=s.model_identifier, instanceName=self.name)
-                fmu.instantiate(callbacks=self.log.callbacks2())
-                fmu.setupExperiment(startTime=0.0)
-                self._set_parameters(fmu.setReal, fmu.setInteger)
-                fmu.enterInitializationMode()
-                fmu.exitInitializationMode()
-                while fmu.newDiscreteStates()[0]:
-                    pass
-                fmu.enterContinuousTimeMode()
-                self._bind2(fmu)
-            else:
-                from vdyn.estimator.fmu.model3 import instantiate3
-
-                fmu = instantiate3(self)
+            fmu, calls = setup(self.spec, self.params, self.name, self.log)
+        except FmuError:
+            raise
         except Exception as err:  # fmpy raises plain Exception / FMICallException
-            if fmu is not None and getattr(fmu, "component", None):
-                fmu.freeInstance()
-            if isinstance(err, FmuError):
-                raise
-            raise FmuError(f"{s.path}: cannot instantiate the FMU ({self.name}): {err}"
+            raise FmuError(f"{self.spec.path}: cannot instantiate the FMU ({self.name}): {err}"
                            f"{self.log.tail()}") from err
+        self._c, self._fmi3 = calls.component, calls.fmi3
+        self._set_x, self._get_der = calls.set_states, calls.get_derivatives
+        self._set_real, self._get_real = calls.set_real, calls.get_real
         return fmu
-
-    def _set_parameters(self, set_real: Callable[..., Any], set_int: Callable[..., Any]) -> None:
-        p, s = self.params, self.spec
-        n = len(p.damper_velocity)
-        set_real(list(s.vr_params), [float(getattr(p, k)) for k in C.PARAMETERS])
-        set_int([s.vr_n_points], [n])
-        for vrs, values in ((s.vr_damper_v, p.damper_velocity), (s.vr_damper_f, p.damper_force)):
-            if s.damper_array:  # one FMI 3 array: all N elements, the unused ones 0
-                set_real(list(vrs), [float(v) for v in values] + [0.0] * (s.damper_array - n))
-            else:
-                set_real(list(vrs[:n]), [float(v) for v in values])
-
-    def _bind2(self, fmu: FMU2Model) -> None:
-        self._c = fmu.component
-        self._fmi3 = False
-        self._set_x = _raw(fmu.dll, "fmi2SetContinuousStates", [_P, _P, _N])
-        self._get_der = _raw(fmu.dll, "fmi2GetDerivatives", [_P, _P, _N])
-        self._set_real = _raw(fmu.dll, "fmi2SetReal", [_P, _P, _N, _P])
-        self._get_real = _raw(fmu.dll, "fmi2GetReal", [_P, _P, _N, _P])
 
     def _addresses(self) -> tuple[int, int, int]:
         """The raw functions' addresses for the compiled loop."""
@@ -190,8 +156,8 @@ class FmuModel:
     def _check(self, status: int, what: str) -> None:
         if status > 1:
             self._last_u = None
-            label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
-            raise FmuError(f"{self.spec.path}: {what} failed in instance {self.name} ({label})"
+            raise FmuError(f"{self.spec.path}: {what} failed in instance {self.name} "
+                           f"({status_label(status)})"
                            f"{self.log.tail()}")
 
     def _rows(self, x: Array, v: float, xd_o: float, vr: Any, width: int) -> Array:

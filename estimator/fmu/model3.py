@@ -1,43 +1,40 @@
-"""FMI 3.0 Model Exchange set-up of :class:`~vdyn.estimator.fmu.model.FmuModel` (FMPy's
-FMU3Model for
-instantiation and initialisation, then the same raw per-call path as FMI 2)."""
+"""FMI 3.0 Model Exchange set-up of an :class:`~vdyn.estimator.fmu.model.FmuModel`: FMPy's
+FMU3Model instantiates and initialises the instance, then the same raw per-call path as FMI 2
+(:class:`~vdyn.estimator.fmu.fmi.RawCalls`) takes over."""
 
 from __future__ import annotations
 
-import ctypes
-from typing import Any
-
 from fmpy.fmi3 import FMU3Model
+from vdyn.estimator.fmu.fmi import FmuLog, N, P, RawCalls, raw_function, set_parameters
+from vdyn.estimator.fmu.loader import FmuSpec
+from vdyn.estimator.params import VehicleParams
 
-_P = ctypes.c_void_p
-_N = ctypes.c_size_t
 
-
-def instantiate3(model: Any) -> FMU3Model:
-    """Instantiate, set the parameters, initialise and bind the raw FMI 3 functions of
-    ``model`` (an FmuModel); returns FMPy's FMU3Model."""
-    from vdyn.estimator.fmu.model import _raw
-
-    s = model.spec
-    fmu = FMU3Model(guid=s.guid, unzipDirectory=str(s.unzipdir),
-                    modelIdentifier=s.model_identifier, instanceName=model.name)
-    log = model.log
+def instantiate3(spec: FmuSpec, params: VehicleParams, name: str,
+                 log: FmuLog) -> tuple[FMU3Model, RawCalls]:
+    """Instantiate ``spec`` as instance ``name``, set ``params``, initialise, enter continuous
+    time mode; returns FMPy's FMU3Model and the instance's raw calls."""
+    fmu = FMU3Model(guid=spec.guid, unzipDirectory=str(spec.unzipdir),
+                    modelIdentifier=spec.model_identifier, instanceName=name)
     fmu.instantiate(logMessage=lambda env, status, category, message:
                     log(env, b"", status, category, message))
     try:
-        model._set_parameters(fmu.setFloat64, fmu.setInt32)
+        set_parameters(spec, params, fmu.setFloat64, fmu.setInt32)
         fmu.enterInitializationMode(startTime=0.0)
         fmu.exitInitializationMode()
         while fmu.updateDiscreteStates()[0]:
             pass
         fmu.enterContinuousTimeMode()
+        calls = RawCalls(
+            component=fmu.component, fmi3=True,
+            set_states=raw_function(fmu.dll, "fmi3SetContinuousStates", [P, P, N]),
+            get_derivatives=raw_function(fmu.dll, "fmi3GetContinuousStateDerivatives", [P, P, N]),
+            set_real=raw_function(fmu.dll, "fmi3SetFloat64", [P, P, N, P, N]),
+            get_real=raw_function(fmu.dll, "fmi3GetFloat64", [P, P, N, P, N]))
     except Exception:
         fmu.freeInstance()
         raise
-    model._c = fmu.component
-    model._fmi3 = True
-    model._set_x = _raw(fmu.dll, "fmi3SetContinuousStates", [_P, _P, _N])
-    model._get_der = _raw(fmu.dll, "fmi3GetContinuousStateDerivatives", [_P, _P, _N])
-    model._set_real = _raw(fmu.dll, "fmi3SetFloat64", [_P, _P, _N, _P, _N])
-    model._get_real = _raw(fmu.dll, "fmi3GetFloat64", [_P, _P, _N, _P, _N])
-    return fmu
+    return fmu, calls
+
+
+__all__ = ["instantiate3"]

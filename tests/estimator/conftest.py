@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from vdyn.estimator import quarter_car as qc
+from vdyn.estimator.model import rk4_step
 from vdyn.estimator.params import EstimatorConfig, VehicleParams
 
 
@@ -43,7 +44,7 @@ def simulate_corner(n: int, p: VehicleParams, seed: int = 0, v: float = 20.0,
     road = 0.0
     for k in range(n):
         road = 0.98 * road + rng.normal(scale=0.05)
-        x = qc.rk4_step(x, v, road, p, dt, substeps=substeps)
+        x = rk4_step(x, v, road, p, dt, substeps=substeps)
         x[qc.XD_B] += rng.normal(scale=1e-3)
         x[qc.XD_W] += rng.normal(scale=1e-2)
         X[k] = x

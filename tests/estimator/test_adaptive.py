@@ -7,7 +7,7 @@ import pytest
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 from vdyn.estimator import quarter_car as qc
 from vdyn.estimator.bank import EstimatorBank
-from vdyn.estimator.model import NativeModel, rk4
+from vdyn.estimator.model import NativeModel, rk4, rk4_step
 from vdyn.estimator.params import EstimatorConfig, VehicleParams
 from vdyn.estimator.srukf import SRUKF
 
@@ -31,7 +31,7 @@ def mismatch_run(n, amp, seed=1):
         t = k * DT
         a = amp * np.sin(np.pi * (t - 1.0) / 0.6) if 1.0 <= t < 1.6 else 0.0
         road = 0.98 * road + rng.normal(scale=0.05)
-        x = qc.rk4_step(x, V, road, P, DT, substeps=8)
+        x = rk4_step(x, V, road, P, DT, substeps=8)
         x[qc.X_B] += 0.5 * a * DT * DT
         x[qc.XD_B] += a * DT
         X[k] = x

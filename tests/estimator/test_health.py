@@ -6,6 +6,7 @@ import pytest
 from vdyn.estimator import health as hl
 from vdyn.estimator import quarter_car as qc
 from vdyn.estimator.bank import EstimatorBank
+from vdyn.estimator.model import rk4_step
 from vdyn.estimator.params import EstimatorConfig, VehicleParams
 
 KINDS = ("srukf", "ekf")
@@ -118,7 +119,7 @@ def test_a_curb_strike_is_no_reason_to_reset(kind, compiled_kernels):
     worst, run, longest = 0.0, 0, 0
     for k in range(600):
         xo = 10.0 if 250 <= k < 252.5 else 0.0
-        x = qc.rk4_step(x, 10.0, xo, P, 0.004, substeps=8)
+        x = rk4_step(x, 10.0, xo, P, 0.004, substeps=8)
         y = qc.measurements(x, 10.0, xo, P) + rng.normal(size=3) * [0.3, 0.2, 1e-4]
         out = bank.step(np.tile(y, (4, 1)), np.ones((4, 3), bool), 10.0, np.full(4, xo))
         assert not out.reset.any(), k

@@ -156,3 +156,78 @@ def test_factor_stays_lower_triangular_and_finite(banks, seed):
             assert np.all(np.triu(S, 1) == 0.0) and np.all(np.diagonal(S, axis1=1, axis2=2) > 0)
         else:
             assert np.all(np.linalg.eigvalsh(S) > 0)
+
+
+def _defined_in(module) -> set[str]:
+    """The names a module assigns itself at its top level (not those it imports)."""
+    import ast
+    import inspect
+
+    names: set[str] = set()
+    for node in ast.parse(inspect.getsource(module)).body:
+        targets = node.targets if isinstance(node, ast.Assign) else (
+            [node.target] if isinstance(node, ast.AnnAssign) else [])
+        for t in targets:
+            names |= {n.id for n in ast.walk(t) if isinstance(n, ast.Name)}
+    return names
+
+
+def test_every_number_a_kernel_freezes_is_defined_in_kernels_py():
+    """numba's cache=True freezes global numbers into the compiled kernels and invalidates only
+    when kernels.py changes: a number read from another module would stay stale after an edit
+    there. So each global a kernel reads is a number assigned in kernels.py, another kernel of
+    kernels.py, or the math module; nothing else (no ``health.STATE_LIMIT``)."""
+    import math
+    import numbers
+
+    from numba.core.registry import CPUDispatcher
+    from vdyn.estimator import kernels as kn
+
+    own = _defined_in(kn)
+    kernels = {k: v for k, v in vars(kn).items() if isinstance(v, CPUDispatcher)}
+    assert {"bank_step", "_srukf_corner", "_ekf_corner", "_bounded", "_tire_force"} <= set(kernels)
+    read: set[str] = set()
+    for name, kernel in kernels.items():
+        code = kernel.py_func.__code__
+        for g in code.co_names:
+            if g not in vars(kn):
+                continue  # an attribute name (math.sqrt, a.flat), not a global of kernels.py
+            value = getattr(kn, g)
+            read.add(g)
+            if isinstance(value, numbers.Number):
+                assert g in own, f"{name} reads {g}, a number not defined in kernels.py"
+            elif isinstance(value, CPUDispatcher):
+                assert value.py_func.__module__ == kn.__name__, (name, g)
+            else:
+                assert value is math, f"{name} reads {g} ({type(value).__name__})"
+    assert {"STATE_LIMIT", "CAUSE_NONE", "P_G", "W_SIGMA", "N_SIGMA"} <= read
+
+
+def test_health_uses_the_kernels_numbers():
+    from vdyn.estimator import health as hl
+    from vdyn.estimator import kernels as kn
+
+    for name in ("CAUSE_NONE", "CAUSE_INPUT", "CAUSE_NUMERIC", "CAUSE_NIS", "STATE_LIMIT"):
+        assert getattr(hl, name) is getattr(kn, name)
+        assert name not in _defined_in(hl)
+
+
+def test_work_buffer_regions_do_not_overlap_within_a_filter():
+    """Each filter's regions of the work buffer are disjoint and fit in N_WORK; the EKF's P
+    factor (the health check after the step) lies past both filters' regions."""
+    from vdyn.estimator import kernels as kn
+
+    srukf = [("W_SIGMA", kn.N_SIGMA), ("W_QR", kn.N_QR), ("W_STAGES", kn.N_STAGES),
+             ("W_DEV", kn.N_DEV), ("W_YSIG", kn.N_YSIG), ("W_YMEAN", kn.N_Y), ("W_NU", kn.N_Y),
+             ("W_SY", kn.N_YY), ("W_GAIN", kn.N_GAIN), ("W_ROW", kn.N_Y),
+             ("W_SPREAD", kn.N_Y)]
+    ekf = [("W_EKF_MATS", kn.N_EKF_MATS), ("W_EKF_F", kn.NX), ("W_EKF_NU", kn.N_Y),
+           ("W_EKF_R", kn.N_Y), ("W_EKF_S", kn.N_YY), ("W_EKF_L", kn.N_YY),
+           ("W_EKF_HP", kn.N_GAIN), ("W_EKF_GAIN", kn.N_GAIN), ("W_EKF_HPH", kn.N_Y),
+           ("W_EKF_SPREAD", kn.N_Y)]
+    for regions in (srukf, ekf):
+        spans = sorted((getattr(kn, w), getattr(kn, w) + n) for w, n in regions)
+        for (_, end), (start, _) in zip(spans, spans[1:], strict=False):
+            assert end <= start
+        assert spans[-1][1] <= kn.W_P_CHOL
+    assert kn.W_P_CHOL + kn.N_P_CHOL <= kn.N_WORK

@@ -4,6 +4,7 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 from vdyn.estimator import quarter_car as qc
+from vdyn.estimator.model import rk4_step
 from vdyn.estimator.params import GRAVITY, VehicleParams
 
 P = VehicleParams()
@@ -46,15 +47,15 @@ def test_rk4_is_fourth_order():
     p = VehicleParams(damper_velocity=(-1.0, 1.0), damper_force=(-2000.0, 2000.0),
                       friction_force=0.0)
     x0 = np.array([0.01, 0.0, -0.02, 0.3, 0.0])
-    ref = qc.rk4_step(x0, 10.0, 0.0, p, 0.004, substeps=64)
-    e1 = np.abs(qc.rk4_step(x0, 10.0, 0.0, p, 0.004, substeps=1) - ref).max()
-    e2 = np.abs(qc.rk4_step(x0, 10.0, 0.0, p, 0.004, substeps=2) - ref).max()
+    ref = rk4_step(x0, 10.0, 0.0, p, 0.004, substeps=64)
+    e1 = np.abs(rk4_step(x0, 10.0, 0.0, p, 0.004, substeps=1) - ref).max()
+    e2 = np.abs(rk4_step(x0, 10.0, 0.0, p, 0.004, substeps=2) - ref).max()
     assert 8.0 < e1 / e2 < 40.0  # ~16 for a 4th-order method
 
 
 def test_batched_sigma_points_equal_single():
     rng = np.random.default_rng(1)
     X = rng.normal(scale=0.02, size=(11, 5))
-    batched = qc.rk4_step(X, 15.0, 0.1, P, 0.004)
-    single = np.array([qc.rk4_step(x, 15.0, 0.1, P, 0.004) for x in X])
+    batched = rk4_step(X, 15.0, 0.1, P, 0.004)
+    single = np.array([rk4_step(x, 15.0, 0.1, P, 0.004) for x in X])
     np.testing.assert_array_equal(batched, single)

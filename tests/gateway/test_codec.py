@@ -1,7 +1,10 @@
-"""The bus contract: DBC loads strict, codec agrees with cantools, E2E agrees with autosar-e2e."""
+"""The bus contract: DBC loads strict and is checked by name, codec agrees with cantools, E2E
+agrees with autosar-e2e."""
 
 import math
+import re
 
+import can
 import cantools
 import pytest
 from e2e.p01 import E2E_P01_DATAID_BOTH, e2e_p01_check, e2e_p01_protect
@@ -10,13 +13,13 @@ from hypothesis import strategies as st
 from vdyn.gateway.codec import (
     DEFAULT_DBC,
     Codec,
-    EncodeError,
     bus_load,
     frame_bits_worst_case,
     load_layouts,
 )
+from vdyn.gateway.contract import CONTRACT
 
-from vdyn.errors import DbcError
+from vdyn.errors import DbcError, EncodeError
 
 CODEC = Codec()
 DB = cantools.database.load_file(str(DEFAULT_DBC), strict=True)
@@ -105,7 +108,6 @@ def test_e2e_matches_autosar_e2e(case):
     msg = CODEC.encode(name, values, counter, t)
     data = bytearray(msg.data)
     assert e2e_p01_check(data, msg.arbitration_id, data_id_mode=E2E_P01_DATAID_BOTH)
-    assert Codec.crc_ok(msg.arbitration_id, data)
     oracle = bytearray(data)
     oracle[0] = 0
     e2e_p01_protect(oracle, msg.arbitration_id, data_id_mode=E2E_P01_DATAID_BOTH,
@@ -113,13 +115,14 @@ def test_e2e_matches_autosar_e2e(case):
     assert oracle == data
     flipped = bytearray(data)
     flipped[-1] ^= 0x01  # a single-bit error is always caught by CRC-8
-    assert not Codec.crc_ok(msg.arbitration_id, flipped)
+    assert not e2e_p01_check(flipped, msg.arbitration_id, data_id_mode=E2E_P01_DATAID_BOTH)
 
 
 def test_data_id_is_the_identifier():
     data = bytearray(CODEC.encode("WHEEL_FL", {"Accel": 1.0, "DamperDefl": 0.0}, 5, 0.0).data)
-    assert Codec.crc_ok(0x101, data)
-    assert sum(Codec.crc_ok(i, data) for i in range(0x102, 0x200)) < 10  # masquerade caught
+    assert e2e_p01_check(bytearray(data), 0x101, data_id_mode=E2E_P01_DATAID_BOTH)
+    assert sum(e2e_p01_check(bytearray(data), i, data_id_mode=E2E_P01_DATAID_BOTH)
+               for i in range(0x102, 0x200)) < 10  # masquerade caught
 
 
 def test_counter_wraps_0_to_14_like_profile_1():
@@ -177,4 +180,123 @@ def test_fused_frame_packer_equals_encode(case):
     assert bytes(fused) == bytes(CODEC.encode(name, dict(zip([s.name for s in layout.signals],
                                                              clipped, strict=True)),
                                               counter, t).data)
-    assert Codec.crc_ok(layout.frame_id, fused)
+    assert e2e_p01_check(bytearray(fused), layout.frame_id, data_id_mode=E2E_P01_DATAID_BOTH)
+
+
+# --- the contract by name -----------------------------------------------------------------------
+
+#: BODY_IMU's signals listed in another order with other start bits (same names, sizes, scales)
+REORDERED_IMU = """ SG_ RollRate : 12|14@1- (0.0004,0) [-3|3] "rad/s" VDYN
+ SG_ PitchRate : 26|14@1- (0.0004,0) [-3|3] "rad/s" VDYN
+ SG_ AccelZ : 40|16@1- (0.001,0) [-30|30] "m/s^2" VDYN
+"""
+
+
+def _imu_block(text: str) -> str:
+    return re.search(r" SG_ AccelZ .*\n SG_ RollRate .*\n SG_ PitchRate .*\n", text).group(0)
+
+
+@pytest.fixture(scope="module")
+def reordered(tmp_path_factory):
+    text = DEFAULT_DBC.read_text()
+    path = tmp_path_factory.mktemp("dbc") / "reordered_imu.dbc"
+    path.write_text(text.replace(_imu_block(text), REORDERED_IMU))
+    return path
+
+
+def test_the_contract_is_the_shipped_dbc():
+    """Every contract message is in the DBC with its identifier, length and signals, and the
+    layouts list the signals in contract order."""
+    for want in CONTRACT:
+        msg = DB.get_message_by_name(want.name)
+        assert (msg.frame_id, msg.length) == (want.frame_id, want.length)
+        assert [s.name for s in CODEC.layout(want.name).signals] == list(want.signals)
+        assert {s.name for s in msg.signals} >= {"CRC", "Counter", *want.signals}
+
+
+@given(st.integers(-(1 << 15), (1 << 15) - 1), st.integers(-(1 << 13), (1 << 13) - 1),
+       st.integers(-(1 << 13), (1 << 13) - 1), st.integers(0, 14))
+def test_reordered_imu_signals_decode_by_name(reordered, az, p, q, counter):
+    """A DBC listing BODY_IMU's signals in another order decodes, by name, to what cantools
+    decodes from the same frame; the value tuple the checks hand to the processor is in
+    contract order (AccelZ first), not in the file's."""
+    codec = Codec(reordered)
+    db = cantools.database.load_file(str(reordered), strict=True)
+    raw = {"CRC": 0, "Counter": counter, "AccelZ": az * 0.001, "RollRate": p * 0.0004,
+           "PitchRate": q * 0.0004}
+    data = db.encode_message("BODY_IMU", raw, strict=False)
+    theirs = db.decode_message("BODY_IMU", data, decode_choices=False)
+    msg = can.Message(arbitration_id=0x100, data=data, is_extended_id=False)
+    ours = codec.decode(msg)
+    assert ours.keys() == theirs.keys()
+    for name, value in theirs.items():
+        assert ours[name] == pytest.approx(value, abs=1e-12), name
+    values = codec.decoder(0x100)(int.from_bytes(data, "little"))
+    assert values == pytest.approx([theirs[n] for n in ("AccelZ", "RollRate", "PitchRate")],
+                                   abs=1e-12)
+    # encoding by name puts each value where the reordered DBC says (cantools' bits)
+    again = codec.encode("BODY_IMU", {k: v for k, v in theirs.items()
+                                      if k not in ("CRC", "Counter")}, counter, 0.0)
+    expected = bytearray(data)
+    e2e_p01_protect(expected, 0x100, data_id_mode=E2E_P01_DATAID_BOTH, increment_counter=False)
+    assert bytes(again.data) == bytes(expected)
+
+
+def test_reordered_imu_dbc_gives_the_same_estimates(reordered):
+    """End to end: the same drive encoded with the reordered DBC and processed with it gives
+    byte-identical output frames to the shipped DBC (AccelZ is not swapped with a rate)."""
+    from vdyn.gateway.processor import FrameProcessor
+    from vdyn.gateway.synthetic import generate
+
+    from vdyn.config import Config
+
+    def outputs(codec):
+        frames = generate(1.0, seed=3, codec=codec).frames
+        proc = FrameProcessor(Config(), codec=codec)
+        results = proc.process(frames, frames[-1].timestamp) + proc.flush()
+        return [(m.arbitration_id, bytes(m.data)) for r in results for m in r.frames]
+
+    other = Codec(reordered)
+    imu = generate(0.1, seed=3, codec=other).frames[0]
+    assert bytes(imu.data) != bytes(generate(0.1, seed=3).frames[0].data)  # other bits
+    assert outputs(other) == outputs(CODEC)
+
+
+def _drop_line(text: str, message: str, signal: str) -> str:
+    """The DBC text without signal ``signal`` of ``message``."""
+    head = text.index(f" {message}: ")
+    start = text.index(f" SG_ {signal} :", head)
+    return text[:start] + text[text.index("\n", start) + 1:]
+
+
+def _spare_in_vdyn_rr(text: str) -> str:
+    """VDYN_RR with a 1-bit signal vdyn does not know (BodyVel one bit shorter to make room)."""
+    head = text.index(" VDYN_RR: ")
+    start = text.index(" SG_ BodyVel : 16|12@1-", head)
+    line = ' SG_ Spare : 27|1@1+ (1,0) [0|1] "" DAMPER\n SG_ BodyVel : 16|11@1-'
+    return text[:start] + line + text[start + len(" SG_ BodyVel : 16|12@1-"):]
+
+
+@pytest.mark.parametrize("mutate, match", [
+    (lambda t: _drop_line(t, "BODY_IMU", "AccelZ"), 'message "BODY_IMU" has no signal "AccelZ"'),
+    (lambda t: _drop_line(t, "VDYN_RL", "TireForce"),
+     'message "VDYN_RL" has no signal "TireForce"'),
+    (lambda t: _drop_line(t, "VDYN_STATUS", "Overrun"),
+     'message "VDYN_STATUS" has no signal "Overrun"'),
+    (lambda t: t.replace(" SG_ Speed : 16|16@1+ (0.002,0) [0|80]",
+                         " SG_ Speedo : 16|16@1+ (0.002,0) [0|80]"),
+     'message "VEHICLE_SPEED" has no signal "Speed"'),
+    (_spare_in_vdyn_rr, 'message "VDYN_RR" has a signal "Spare" that vdyn does not write'),
+    (lambda t: t.replace("BO_ 272 VEHICLE_SPEED: 4 ESC", "BO_ 273 VEHICLE_SPEED: 4 ESC")
+     .replace("BO_ 272 ", "BO_ 273 "),
+     'message "VEHICLE_SPEED" must have the identifier 0x110, not 0x111'),
+    (lambda t: t.replace("BO_ 264 OBSTACLE: 7 CAMERA", "BO_ 264 OBSTACLE: 8 CAMERA"),
+     'message "OBSTACLE" must be 7 bytes long, not 8'),
+    (lambda t: t.replace("BO_ 264 OBSTACLE: 7 CAMERA", "BO_ 264 OBSTACLES: 7 CAMERA"),
+     'no message "OBSTACLE"'),
+])
+def test_a_dbc_off_the_contract_is_refused_naming_it(tmp_path, mutate, match):
+    path = tmp_path / "car.dbc"
+    path.write_text(mutate(DEFAULT_DBC.read_text()))
+    with pytest.raises(DbcError, match=f"car\\.dbc: ({match})"):
+        Codec(path)

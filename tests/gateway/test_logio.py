@@ -2,7 +2,7 @@
 
 import can
 import pytest
-from vdyn.gateway.logio import CandumpWriter, read_log
+from vdyn.gateway.logio import CandumpWriter, open_writer, read_log
 
 
 def _mixed():
@@ -26,23 +26,36 @@ def _mixed():
     return out
 
 
+def _fields(m):
+    return (m.timestamp, m.arbitration_id, m.is_extended_id, m.dlc, bytes(m.data), m.channel,
+            m.is_rx, m.is_remote_frame, m.is_error_frame, m.is_fd, m.bitrate_switch)
+
+
 def _same(a, b):
-    assert len(a) == len(b)
+    assert [_fields(x) for x in a] == [_fields(y) for y in b]
     for x, y in zip(a, b, strict=True):
-        assert x.equals(y, timestamp_delta=0) and x.timestamp == y.timestamp
-        assert (x.channel, x.is_rx) == (y.channel, y.is_rx)
+        assert x.equals(y, timestamp_delta=0)
 
 
+@pytest.mark.parametrize("writer", ["python-can", "vdyn"])
 @pytest.mark.parametrize("suffix", [".asc", ".log", ".blf"])
-def test_fast_readers_equal_python_can(tmp_path, suffix):
+def test_fast_readers_equal_python_can(tmp_path, suffix, writer):
+    """read_log (vdyn's fast readers) gives exactly the messages can.LogReader gives: classic
+    frames, extended ids, remote, error and FD frames, both directions, two channels; on logs
+    written by python-can and by vdyn's own writers."""
     path = tmp_path / f"mixed{suffix}"
-    with can.Logger(str(path)) as w:  # python-can's own writer, all frame kinds
-        for m in _mixed():
-            w.on_message_received(m)
+    w = can.Logger(str(path)) if writer == "python-can" else open_writer(path)
+    for m in _mixed():
+        w.on_message_received(m)
+    w.stop()
     if suffix == ".asc":
         with path.open("a") as f:
             f.write("// a comment line\n")
-    _same(list(read_log(path)), list(can.LogReader(str(path))))
+    theirs = list(can.LogReader(str(path)))
+    assert {(m.is_extended_id, m.is_remote_frame, m.is_error_frame) for m in theirs} >= {
+        (False, False, False), (True, False, False), (False, True, False)}
+    assert any(m.is_error_frame for m in theirs)  # every format here carries error frames
+    _same(list(read_log(path)), theirs)
 
 
 def test_candump_writer_is_byte_identical_to_python_can(tmp_path):
@@ -62,8 +75,6 @@ def test_candump_writer_is_byte_identical_to_python_can(tmp_path):
 @pytest.mark.parametrize("t0", [0.0041234, 1702450000.0041234])
 def test_writers_keep_the_clock(tmp_path, suffix, t0):
     """What is written is what can.LogReader reads back, also for logs that start near 0."""
-    from vdyn.gateway.logio import open_writer
-
     path = tmp_path / f"c{suffix}"
     w = open_writer(path)
     times = [t0 + 0.004 * k for k in range(5)]

@@ -76,3 +76,20 @@ def test_sparkline_and_render():
     console = Console(record=True, width=140, file=open("/dev/null", "w"))
     console.print(render(snap))
     assert "FL" in console.export_text()
+
+
+def test_render_names_the_corner_statuses():
+    """The status column shows the CornerStatus name of the value on the wire; "-" for a
+    value that is none of them."""
+    from rich.console import Console
+    from vdyn.gateway.monitor import render
+    snap = Snapshot()
+    for corner, status in zip(("FL", "FR", "RL", "RR"), (0, 1, 2, 7), strict=True):
+        snap.corners[corner] = {"body_vel": 0.1, "wheel_vel": 0.2, "tire_force": 3000.0,
+                                "status": status}
+    console = Console(record=True, width=140, file=open("/dev/null", "w"))
+    console.print(render(snap))
+    rows = {line.split()[1]: line for line in console.export_text().splitlines()
+            if line.split()[1:2] and line.split()[1] in ("FL", "FR", "RL", "RR")}
+    assert "OK" in rows["FL"] and "DEGRADED" in rows["FR"] and "INVALID" in rows["RL"]
+    assert not any(name in rows["RR"] for name in ("OK", "DEGRADED", "INVALID"))

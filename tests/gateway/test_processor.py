@@ -58,25 +58,60 @@ def test_batching_does_not_change_the_output(bus, clean_run):
 
 
 def test_corner_body_acceleration_uses_roll_and_pitch(bus):
-    """zdd_i = zdd_imu + (y_i - y_imu) phidd - (x_i - x_imu) thetadd (docs/design.md §3)."""
+    """zdd_i = zdd_imu + (y_i - y_imu) phidd - (x_i - x_imu) thetadd (paper eq. 4, docs/design.md
+    §3), read where the bank gets it: the y of the prepared cycles (row = corner: acc_b...)."""
     proc = bus.make_processor({"vehicle": {"geometry": {"imu_position": [0.3, 0.1, 0.0]}},
                                "checks": {"rate_filter_tau": 1e-6}})
-    seen = []
-    step = proc.state.bank.step
-    proc.state.bank.step = lambda y, v, s, x: seen.append(np.array(y)) or step(y, v, s, x)
     frames = []
     for k in range(20):  # roll rate ramps at 2 rad/s^2, pitch rate at -1 rad/s^2
         t = k * P
         frames.append(bus.codec.encode("BODY_IMU", {"AccelZ": 1.0, "RollRate": 2.0 * t,
                                                     "PitchRate": -1.0 * t}, k, t))
-    proc.process(frames, frames[-1].timestamp)
-    proc.flush()
-    assert len(seen) == 20
-    y = seen[-1][:, 0]
+    prepared = proc.prepare(frames, frames[-1].timestamp) + proc.prepare_flush()
+    assert len(prepared) == 20
+    y = prepared[-1].y[0::3]
     g = proc.config.geometry
     for c, name in enumerate(("FL", "FR", "RL", "RR")):
         x_i, y_i = g.corner_position(name)
         assert y[c] == pytest.approx(1.0 + (y_i - 0.1) * 2.0 - (x_i - 0.3) * -1.0, abs=0.02)
+
+
+def test_processor_and_simulated_runs_form_the_same_corner_accelerations(bus, clean_run):
+    """The frame processor (per cycle, from the frames) and vdyn.hil's corner_body_accel (per
+    sample array: the path of ``vdyn tune`` that bypasses the bus) give the same corner
+    accelerations for the same IMU values, with the default rate filter of both."""
+    from vdyn.hil.sensors import SensorValues, corner_body_accel
+
+    proc = bus.make_processor({"vehicle": {"geometry": {"imu_position": [0.3, -0.2, 0.1]}}})
+    frames = clean_run.frames
+    prepared = proc.prepare(frames, frames[-1].timestamp) + proc.prepare_flush()
+    imu = [bus.codec.decode(m) for m in frames if m.arbitration_id == bus.id["BODY_IMU"]]
+    assert len(prepared) == len(imu)
+    imu, prepared = imu[1:], prepared[1:]  # the first BODY_IMU is rejected ("initial")
+    n = len(imu)
+    zeros = np.zeros((n, 4))
+    sv = SensorValues(t=np.arange(n) * P, wheel_accel=zeros, damper_defl=zeros,
+                      imu_accel=np.array([d["AccelZ"] for d in imu]),
+                      roll_rate=np.array([d["RollRate"] for d in imu]),
+                      pitch_rate=np.array([d["PitchRate"] for d in imu]),
+                      speed=np.zeros(n), obstacle_vel=zeros)
+    sim = corner_body_accel(sv, proc.config.geometry, P)
+    live = np.array([p.y[0::3] for p in prepared])
+    np.testing.assert_array_equal(live, sim)
+    lever = live - sv.imu_accel[:, None]
+    assert np.std(lever[:, 0] - lever[:, 2]) > 0.01  # front and rear differ: pitch is used
+
+
+def test_corner_status_is_the_dbc_value_table():
+    """CornerStatus, the one definition of the statuses, names the values as dbc/vdyn.dbc."""
+    import cantools
+    from vdyn.gateway.codec import DEFAULT_DBC
+    from vdyn.gateway.status import CornerStatus
+
+    db = cantools.database.load_file(str(DEFAULT_DBC))
+    choices = db.get_message_by_name("VDYN_FL").get_signal_by_name("Status").choices
+    assert {int(k): str(v) for k, v in choices.items()} == {s.value: s.name
+                                                             for s in CornerStatus}
 
 
 def _drop(frames, ident, t0, t1):

@@ -5,6 +5,7 @@ VDYN frames, every output finite and inside the DBC range; same frames -> same o
 import math
 
 import can
+from e2e.p01 import e2e_p01_check
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from vdyn.gateway.codec import Codec
@@ -96,7 +97,7 @@ def _check_outputs(results):
         assert all(m.timestamp == r.t for m in r.frames)
         for m in r.frames:
             layout = CODEC.by_id[m.arbitration_id]
-            assert Codec.crc_ok(m.arbitration_id, m.data)
+            assert e2e_p01_check(bytearray(m.data), m.arbitration_id)
             for s in layout.signals:
                 v = CODEC.decode(m)[s.name]
                 assert math.isfinite(v) and s.minimum <= v <= s.maximum, (layout.name, s.name)

@@ -1,4 +1,4 @@
-"""The Zenoh publisher: docs/design.md §6 keys and fields, liveliness, non-blocking, failure-safe."""
+"""The Zenoh publisher: docs/design.md §6 keys, fields, liveliness, non-blocking, failure-safe."""
 
 from __future__ import annotations
 

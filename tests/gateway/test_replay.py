@@ -170,6 +170,29 @@ def test_two_process_replay_is_bit_identical_to_one(tmp_path):
     assert s1.stats == s2.stats
 
 
+def test_two_process_replay_is_bit_identical_across_clock_steps(tmp_path):
+    """Logs joined with the clock going back, a pause and one wild timestamp (cycle formation
+    rule 5, where the order of frames and of time moving on matters): still the same bytes."""
+    from vdyn.gateway.replay import replay_parallel
+
+    frames = generate(3.0, seed=4).frames
+    first = [m for m in frames if m.timestamp < 1.5]
+    second = [m for m in frames if m.timestamp < 2.0]  # starts again at t = 0
+    paused = [can.Message(timestamp=m.timestamp + 5.0, arbitration_id=m.arbitration_id,
+                          is_extended_id=False, data=m.data) for m in frames[-2000:]]
+    wild = can.Message(timestamp=paused[1000].timestamp + 300.0,
+                       arbitration_id=paused[1000].arbitration_id, is_extended_id=False,
+                       data=paused[1000].data)
+    src = tmp_path / "joined.log"
+    _write(src, first + second + paused[:1000] + [wild] + paused[1001:])
+    a, b = tmp_path / "one.log", tmp_path / "two.log"
+    s1 = replay(src, a, Config())
+    s2 = replay_parallel(src, b, Config())
+    assert s1.stats["time_steps"] == 1 and s1.stats["gap_resets"] >= 1
+    assert s1.stats["rejected"]["timestamp"] == 1
+    assert a.read_bytes() == b.read_bytes() and s1.stats == s2.stats
+
+
 def test_two_process_replay_reports_bad_logs(tmp_path):
     from vdyn.gateway.replay import replay_parallel
 

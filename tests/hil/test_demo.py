@@ -1,4 +1,7 @@
-"""`vdyn demo` end to end without a terminal (as in CI), and with one (the monitor runs)."""
+"""`vdyn demo` end to end without a terminal (as in CI), and with one (the monitor runs).
+
+The demo runs through the ``procs`` fixture: stopped by PID (SIGTERM, which the demo turns into
+stopping its own children) when a test fails or times out."""
 
 from __future__ import annotations
 
@@ -9,7 +12,7 @@ import subprocess
 import threading
 
 import pytest
-from live_conftest import VDYN, child_env
+from live_conftest import VDYN
 
 pytestmark = pytest.mark.hil
 
@@ -22,11 +25,11 @@ def _gone(pid: int) -> bool:
     return False
 
 
-def test_demo_without_a_terminal_ends_with_r2_and_latency():
-    proc = subprocess.run([VDYN, "demo", "--duration", "4", "--json"], capture_output=True,
-                          text=True, env=child_env(), timeout=600)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    lines = proc.stdout.splitlines()
+def test_demo_without_a_terminal_ends_with_r2_and_latency(procs):
+    proc = procs.start([VDYN, "demo", "--duration", "4", "--json"])
+    stdout, stderr = proc.communicate(timeout=600)
+    assert proc.returncode == 0, stderr[-2000:]
+    lines = stdout.splitlines()
     doc = json.loads(lines[-1])
     text = "\n".join(lines[:-1])
     assert "R²" in text and "tire_force" in text and "gateway latency" in text
@@ -37,7 +40,7 @@ def test_demo_without_a_terminal_ends_with_r2_and_latency():
     assert all(_gone(pid) for pid in gateway["children"])
 
 
-def test_demo_on_a_terminal_runs_the_monitor():
+def test_demo_on_a_terminal_runs_the_monitor(procs):
     master, slave = pty.openpty()
     out: list[bytes] = []
 
@@ -53,14 +56,12 @@ def test_demo_on_a_terminal_runs_the_monitor():
 
     reader = threading.Thread(target=read, daemon=True)
     reader.start()
-    proc = subprocess.Popen([VDYN, "demo", "--duration", "4", "--json"], stdout=slave,
-                            stderr=subprocess.PIPE, env=child_env())
+    proc = procs.start([VDYN, "demo", "--duration", "4", "--json"], stdout=slave,
+                       stderr=subprocess.PIPE)
     try:
         _, err = proc.communicate(timeout=600)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        procs.stop(proc)
         os.close(slave)
     reader.join(5)
     os.close(master)

@@ -2,14 +2,19 @@
 
 Over ``vdyn broker`` on 127.0.0.1, or on SocketCAN ``vcan0`` when ``VDYN_TEST_CAN=socketcan``
 and the interface exists. Every process is stopped by PID at teardown (``hil.demo.Lab``).
-A 20 s run that missed one of the issue's thresholds (a stall of this VM can hold the gateway,
-the broker or the rig for 5-50 ms) is repeated, at most four times; the thresholds are asserted
-on the final run, with what every earlier run missed.
+
+The 20 s run is repeated only when the **stimulus** stalled, by the rig's own report of its
+deadlines (its late sends) and of the bus round trips (the broker's), reported apart from the
+service's missed cycles: a stall of this VM can hold the rig, the broker and the service for
+5-50 ms. Every service property is asserted on every attempt, with one allowance on an attempt
+whose stimulus stalled: the cycles missed while the rig itself was held (the machine stalled,
+``vdyn.hil.rig.rig_held``) and INVALID corners (inputs held past their timeout) are not held
+against the service. Missed cycles while the rig kept time fail the test on any attempt; so does
+a run that never gets a clean stimulus, and on a clean one there must be none at all.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import signal
@@ -24,7 +29,7 @@ import pytest
 from live_conftest import free_port, require_bus, use_vcan
 from vdyn.hil.demo import Lab
 from vdyn.hil.rig import collect, score
-from vdyn.hil.simulate import simulate
+from vdyn.hil.simulate import simulate, write_log
 
 from vdyn.config import load_config
 
@@ -32,6 +37,7 @@ pytestmark = pytest.mark.hil
 
 SCENARIO = "iso-b-20"
 DURATION = 20.0
+ATTEMPTS = 5
 LISTENER = str(Path(__file__).with_name("zenoh_listener.py"))
 
 
@@ -52,10 +58,8 @@ def lab(tmp_path_factory):
 
 
 def _listener(lab: Lab, out: Path) -> subprocess.Popen[str]:
-    proc = subprocess.Popen(
-        [sys.executable, LISTENER, f"tcp/127.0.0.1:{lab.zenoh_port}", lab.prefix, str(out)],
-        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=lab.env)
-    lab.children.append(proc)
+    proc = lab.start([sys.executable, LISTENER, f"tcp/127.0.0.1:{lab.zenoh_port}", lab.prefix,
+                      str(out)], stderr=subprocess.DEVNULL)
     assert proc.stdout.readline().strip() == "ready"
     return proc
 
@@ -66,46 +70,49 @@ def _stop_listener(lab: Lab, proc: subprocess.Popen[str], out: Path) -> dict:
 
 
 def _replay_r2(config_path: Path, duration: float) -> dict[str, float]:
-    """R² of the same scenario processed offline, scored like the rig. With ``vdyn replay``
-    when it is installed, else with the FrameProcessor it runs."""
+    """R² of the same scenario processed offline by ``vdyn replay``, scored like the rig."""
     config = load_config(config_path)
     sim = simulate(SCENARIO, duration, config)
-    if importlib.util.find_spec("vdyn.gateway.replay") is not None:
-        from vdyn.hil.simulate import write_log
-        log_in, log_out = config_path.with_name("in.log"), config_path.with_name("out.log")
-        write_log(sim.frames, log_in)
-        subprocess.run([sys.executable, "-m", "vdyn", "replay", str(log_in), "-o", str(log_out),
-                        "--config", str(config_path)], check=True, timeout=600)
-        frames = list(can.LogReader(str(log_out)))
-    else:
-        from vdyn.gateway.processor import FrameProcessor
-        proc = FrameProcessor(config)
-        frames = [f for m in sim.frames for r in proc.process([m], m.timestamp) for f in r.frames]
-    est = collect(frames, 0.0, len(sim.t), config.estimator.sample_time)
+    log_in, log_out = config_path.with_name("in.log"), config_path.with_name("out.log")
+    write_log(sim.frames, log_in)
+    subprocess.run([sys.executable, "-m", "vdyn", "replay", str(log_in), "-o", str(log_out),
+                    "--config", str(config_path)], check=True, timeout=600)
+    est = collect(can.LogReader(str(log_out)), 0.0, len(sim.t), config.estimator.sample_time)
     return {s: float(np.mean(v)) for s, v in score(sim.truth, sim.t, est, 1.0).items()}
 
 
-def _shortfalls(res: dict, zen: dict, replay: dict) -> list[str]:
-    """What a run missed of the issue's thresholds (empty: all met)."""
+def _stimulus_stalls(res: dict, timeout_s: float) -> list[str]:
+    """How the stimulus stalled, by the rig's own report (empty: it was kept). It stalled when
+    the rig sent a cycle, or the bus returned an answer, so late that the service had to take
+    an input as lost (its timeout ``timeout_s``: ``checks.timeout_factor`` periods), or when
+    more than 1 % of the cycles went out, or came back, more than a period late."""
+    n, period_us = res["cycles_sent"], 1e6 * DURATION / (res["cycles_sent"] - 1)
+    out = []
+    if res["send_late_us"]["max"] + period_us >= 1e6 * timeout_s:
+        out.append(f"the rig sent a cycle {res['send_late_us']['max']:.0f} us late")
+    if res["response_us"]["max"] >= 1e6 * timeout_s:
+        out.append(f"a round trip through the bus took {res['response_us']['max']:.0f} us")
+    if max(res["missed_sends"], res["late_answers"]) > 0.01 * n:
+        out.append(f"{res['missed_sends']} late sends, {res['late_answers']} late answers "
+                   f"in {n} cycles")
+    if res["missed_while_rig_held"]:
+        out.append(f"{res['missed_while_rig_held']} cycles missed while the rig itself was held "
+                   f"(its sends late by up to {res['send_late_us']['max']:.0f} us)")
+    return out
+
+
+def _service_faults(res: dict, zen: dict, replay: dict) -> list[str]:
+    """The service properties no stall of the stimulus explains, missed (empty: all met)."""
     n = res["cycles_sent"]
     out = []
     if n != int(DURATION / 0.004) + 1:
         out.append(f"cycles sent {n}")
-    if res["missed_cycles"]:
-        out.append(f"missed cycles {res['missed_cycles']}: unanswered {res['unanswered']}, "
-                   f"gateway overruns {res['gateway_overruns']}, "
-                   f"latency {res['gateway_latency_us']}")
-    # the run measured the service only if the rig kept its 250 Hz deadlines and the lab's
-    # broker its round trips for all but 1 % of the cycles (this VM stalls every process, the
-    # rig included, for 5-50 ms now and then; a bare SCHED_FIFO sleep loop overshoots as much)
-    if max(res["missed_sends"], res["late_answers"]) > 0.01 * n:
-        out.append(f"stimulus stalled: {res['missed_sends']} late sends "
-                   f"{res['send_late_us']}, {res['late_answers']} late answers "
-                   f"{res['response_us']}")
+    if res["missed_cycles"] > res["missed_while_rig_held"]:
+        out.append(f"{res['missed_cycles'] - res['missed_while_rig_held']} cycles missed while "
+                   f"the rig kept time: unanswered {res['unanswered']}, gateway overruns "
+                   f"{res['gateway_overruns']}, latency {res['gateway_latency_us']}")
     if res["answered_share"] < 0.999 or res["estimates_received"] < 4 * 0.999 * n:
         out.append(f"answered {res['answered_share']}, estimates {res['estimates_received']}")
-    if res["invalid_after_convergence"]:
-        out.append(f"INVALID after convergence {res['invalid_after_convergence']}")
     for name, value in replay.items():
         if abs(res["r2"][name] - value) > 0.05:
             out.append(f"R² {name} {res['r2'][name]:.3f} live against {value:.3f} replayed")
@@ -122,21 +129,40 @@ def _shortfalls(res: dict, zen: dict, replay: dict) -> list[str]:
     return out
 
 
+def _stall_faults(res: dict) -> list[str]:
+    """The service properties a stalled stimulus can explain, missed (empty: all met)."""
+    out = []
+    if res["missed_cycles"]:
+        out.append(f"missed cycles {res['missed_cycles']}: unanswered {res['unanswered']}, "
+                   f"gateway overruns {res['gateway_overruns']}, "
+                   f"latency {res['gateway_latency_us']}")
+    if res["invalid_after_convergence"]:
+        out.append(f"INVALID after convergence {res['invalid_after_convergence']}")
+    return out
+
+
 def test_rig_20s_answers_every_cycle_and_zenoh_streams(lab):
-    # A run is repeated (at most four times) only when it missed a threshold: a stall of the
-    # VM (the gateway, the broker or the rig held for 5-50 ms) can cost a few cycles or a few
-    # INVALID corners in one run; a service that misses by itself misses in every run.
     replay = _replay_r2(lab.config, DURATION)
-    history = []
-    for attempt in range(5):
+    config = load_config(lab.config)
+    timeout_s = config.checks.timeout_factor * config.estimator.sample_time
+    stalled = []
+    for attempt in range(ATTEMPTS):
         out = lab.workdir / f"zenoh{attempt}.json"
         listener = _listener(lab, out)
         res = lab.run_rig(SCENARIO, DURATION)
         zen = _stop_listener(lab, listener, out)
-        history.append(_shortfalls(res, zen, replay))
-        if not history[-1]:
-            break
-    assert not history[-1], history
+        stalls = _stimulus_stalls(res, timeout_s)
+        faults = _service_faults(res, zen, replay)
+        rig = {k: res[k] for k in ("missed_sends", "send_late_us", "late_answers",
+                                   "response_us", "missed_while_rig_held")}
+        assert not faults, f"attempt {attempt + 1} (stimulus: {stalls or rig}): {faults}"
+        missed = _stall_faults(res)
+        if not stalls:
+            assert not missed, f"attempt {attempt + 1}, the stimulus kept ({rig}): {missed}"
+            return
+        stalled.append((stalls, missed))
+    pytest.fail(f"the stimulus stalled in all {ATTEMPTS} attempts (what else each missed): "
+                f"{stalled}")
 
 
 def _probe_cycles(n: int):

@@ -48,6 +48,7 @@ def test_collect_maps_frames_to_their_cycles():
     np.testing.assert_allclose(est.values["tire_force"][20], truth["tire_force"][20], atol=1.0)
     np.testing.assert_allclose(est.values["body_vel"][30], truth["body_vel"][30], atol=1e-3)
     assert est.latency_us == [100.0 + k for k in range(50)]
+    np.testing.assert_array_equal(est.latency_at, 100.0 + np.arange(50))
     assert np.isfinite(est.answer_time).all()
 
 
@@ -83,7 +84,28 @@ def test_missed_cycles_are_the_services_unanswered_cycles_and_overruns():
     answered = np.array([True, False, True, True, False])      # the last: three frames only
     res = deadlines(late, response, answered, [300.0, 4100.0, 3999.0, 4000.5], DT)
     assert res == {"missed_cycles": 4, "unanswered": 2, "gateway_overruns": 2,
-                   "missed_sends": 1, "late_answers": 1}
+                   "missed_sends": 1, "late_answers": 1,
+                   "missed_while_rig_held": 1}                  # cycle 1, sent 4.1 ms late
+
+
+def test_missed_cycles_next_to_a_held_rig_are_told_apart():
+    """A cycle missed within two cycles of a send the rig made over a quarter period late
+    counts as missed while the machine held the rig; one farther away does not."""
+    from vdyn.hil.rig import deadlines, rig_held
+
+    n = 20
+    late = np.full(n, 0.0001)
+    late[5] = 0.0015                                   # held 1.5 ms: over a quarter period
+    late[15] = 0.0009                                  # 0.9 ms: under it
+    assert np.flatnonzero(rig_held(late, DT)).tolist() == [3, 4, 5, 6, 7]
+    answered = np.ones(n, dtype=bool)
+    answered[[7, 8]] = False                           # 7 next to the held send, 8 not
+    latency_at = np.full(n, 200.0)
+    latency_at[[4, 15]] = 4095.0                       # overruns: 4 next to it, 15 not
+    latency_at[10] = np.nan                            # no VDYN_STATUS for cycle 10
+    res = deadlines(late, np.full(n, 0.001), answered, list(np.nan_to_num(latency_at)), DT,
+                    latency_at)
+    assert res["missed_cycles"] == 4 and res["missed_while_rig_held"] == 2
 
 
 def test_percentiles():

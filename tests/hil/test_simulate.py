@@ -3,6 +3,7 @@
 import can
 import numpy as np
 import pytest
+from e2e.p01 import e2e_p01_check
 from vdyn.gateway.codec import Codec
 from vdyn.hil import scenarios
 from vdyn.hil.sensors import Fault
@@ -30,7 +31,7 @@ def test_frames_follow_the_contract(run):
     assert n == int(DURATION / 0.004) + 1 and run.truth.body_vel.shape == (n, 4)
     ts = [m.timestamp for m in run.frames]
     assert ts == sorted(ts) and ts[0] == 0.0
-    assert all(CODEC.crc_ok(m.arbitration_id, m.data) for m in run.frames)
+    assert all(e2e_p01_check(bytearray(m.data), m.arbitration_id) for m in run.frames)
     imu = decoded(run.frames, "BODY_IMU")
     assert len(imu) == n
     assert [d["Counter"] for _, d in imu[:20]] == [k % 15 for k in range(20)]
@@ -77,7 +78,7 @@ def test_faults_change_exactly_their_frames():
     assert not any(0.2 <= t < 0.3 for t in fl) and len(fl) == len(clean.t) - 25
     fr_id = CODEC.layout("WHEEL_FR").frame_id
     crc_bad = [m.timestamp for m in bad.frames
-               if m.arbitration_id == fr_id and not CODEC.crc_ok(fr_id, m.data)]
+               if m.arbitration_id == fr_id and not e2e_p01_check(bytearray(m.data), fr_id)]
     assert len(crc_bad) == 25 and all(0.1 <= t < 0.2 for t in crc_bad)
     az = [d["AccelZ"] for t, d in decoded(bad.frames, "BODY_IMU") if 0.4 <= t < 0.6]
     assert len(set(az)) == 1

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from vdyn.estimator import quarter_car as qc
-from vdyn.estimator.fmu.benchmark import limit_blas_threads
+from vdyn.estimator.blas import limit_blas_threads
 from vdyn.estimator.fmu.build import build_fmu
-from vdyn.estimator.model import NativeModel
+from vdyn.estimator.model import NativeModel, rk4_step
 from vdyn.estimator.params import VehicleParams
 
 
@@ -43,7 +43,7 @@ def simulated_road(p: VehicleParams, n: int, seed: int, speed: float = 15.0
     sigma = np.array([0.3, 0.2, 0.001])
     for _ in range(n):
         xd_o = 0.9 * xd_o + 0.1 * rng.normal(0.0, 0.5)
-        x = qc.rk4_step(x, speed, xd_o, p, 0.004, substeps=8)
+        x = rk4_step(x, speed, xd_o, p, 0.004, substeps=8)
         truth.append(x)
         ys.append(qc.measurements(x, speed, xd_o, p) + rng.normal(0.0, sigma))
         obstacle.append(xd_o)

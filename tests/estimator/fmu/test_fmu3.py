@@ -12,8 +12,8 @@ from fmpy.validation import validate_fmu
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from vdyn.estimator.fmu import contract as C
-from vdyn.estimator.fmu import open_models
 from vdyn.estimator.fmu.build import build_fmu
+from vdyn.estimator.fmu.instances import open_models
 from vdyn.estimator.fmu.loader import open_fmu
 from vdyn.estimator.fmu.model import FmuModel
 from vdyn.estimator.model import NativeModel

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 from vdyn.estimator import quarter_car as qc
-from vdyn.estimator.fmu import open_models
 from vdyn.estimator.fmu.ekf import ModelEKF
+from vdyn.estimator.fmu.instances import open_models
 from vdyn.estimator.model import NativeModel
 from vdyn.estimator.params import EstimatorConfig, VehicleParams
 

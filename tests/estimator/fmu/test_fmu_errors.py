@@ -9,7 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from vdyn.estimator.fmu import load_models
+from vdyn.estimator.bank import EstimatorBank
 from vdyn.estimator.fmu.loader import open_fmu
 from vdyn.estimator.fmu.model import FmuModel
 from vdyn.estimator.params import VehicleParams
@@ -167,7 +167,7 @@ def test_config_path_and_cli_report_one_line(tmp_path: Path,
     bad.write_bytes(b"PK\x05\x06" + bytes(18))  # an empty zip
     config = config_from_dict({"estimator": {"model": "fmu", "fmu": str(bad)}})
     with pytest.raises(FmuError, match="no modelDescription.xml"):
-        load_models(config)
+        EstimatorBank(config.estimator, config.corners)
     assert main(["fmu", "check", str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert err.startswith("vdyn fmu: error: ") and str(bad) in err
@@ -192,7 +192,7 @@ def test_a_binary_that_does_not_load(fmu2: Path, tmp_path: Path) -> None:
 
 
 def test_once_per_process_fmu_cannot_serve_four_corners(fmu2: Path, tmp_path: Path) -> None:
-    from vdyn.estimator.fmu import open_models
+    from vdyn.estimator.fmu.instances import open_models
 
     path = rewrite(fmu2, tmp_path / "once.fmu", xml=lambda s: s.replace(
         "<ModelExchange\n", '<ModelExchange canBeInstantiatedOnlyOncePerProcess="true"\n', 1))

@@ -16,11 +16,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from vdyn.estimator import quarter_car as qc
 from vdyn.estimator.fmu import contract as C
-from vdyn.estimator.fmu import open_models
 from vdyn.estimator.fmu.build import fmi_headers
+from vdyn.estimator.fmu.instances import open_models
 from vdyn.estimator.fmu.loader import open_fmu
 from vdyn.estimator.fmu.model import FmuModel
-from vdyn.estimator.model import NativeModel
+from vdyn.estimator.model import NativeModel, rk4_step
 from vdyn.estimator.params import VehicleParams
 
 SCALE = np.array([0.05, 1.0, 0.05, 3.0, 0.05])  # typical |x|: m, m/s, m, m/s, m
@@ -184,7 +184,7 @@ def test_fmpy_simulation_agrees_with_native_rk4(fmu2: Path) -> None:
     x = x0
     native = NativeModel(VehicleParams())
     for _ in range(125):
-        x = qc.rk4_step(x, 10.0, 0.0, native.params, 0.004, substeps=8)
+        x = rk4_step(x, 10.0, 0.0, native.params, 0.004, substeps=8)
     got = np.array([res[s][-1] for s in C.STATES])
     np.testing.assert_allclose(got, x, atol=2e-5)
 

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 from vdyn.estimator import quarter_car as qc
 from vdyn.estimator.bank import EstimatorBank
-from vdyn.estimator.fmu import load_models, open_models
+from vdyn.estimator.fmu.instances import close_models, open_models
 from vdyn.estimator.model import NativeModel
 from vdyn.estimator.params import EstimatorConfig, VehicleParams
 from vdyn.estimator.srukf import SRUKF
 
-from vdyn.config import config_from_dict
+from vdyn.config import config_from_dict, load_config
 
 N_STEPS = 1500
 TOL = 1e-9
@@ -56,12 +56,12 @@ def test_bank_with_fmu_models_equals_native_bank(fmu2: Path, tmp_path: Path, cor
     doc = {"estimator": {"kind": "srukf_xo", "model": "fmu", "fmu": "models/qc.fmu"},
            "vehicle": {"FR": {"body_mass": 210.0}, "RL": {"spring_stiffness": 24000.0}}}
     conf = tmp_path / "vdyn.toml"
-    conf.write_text("")  # the source file the relative path refers to
-    config = config_from_dict(doc, str(conf))
-    models = load_models(config)
-    assert models is not None and len(models) == 4
+    conf.write_text('[estimator]\nkind = "srukf_xo"\nmodel = "fmu"\nfmu = "models/qc.fmu"\n'
+                    '[vehicle.FR]\nbody_mass = 210.0\n[vehicle.RL]\nspring_stiffness = 24000.0\n')
+    config = load_config(conf)
+    models = open_models(config.estimator.fmu, config.corners)
+    assert len(models) == 4
     native_cfg = config_from_dict({**doc, "estimator": {"kind": "srukf_xo"}})
-    assert load_models(native_cfg) is None
     fmu_bank = EstimatorBank(config.estimator, config.corners, backend="numpy", models=models)
     native_bank = EstimatorBank(native_cfg.estimator, native_cfg.corners, backend="numpy")
     runs = [corner_road(p, 1000, seed=11 + c) for c, p in enumerate(config.corners)]
@@ -81,8 +81,7 @@ def test_bank_with_fmu_models_equals_native_bank(fmu2: Path, tmp_path: Path, cor
             np.testing.assert_array_equal(a.reset, b.reset)
         assert worst <= TOL
     finally:
-        for m in models:
-            m.close()
+        close_models(models)
 
 
 def test_config_file_selects_the_fmu_in_the_bank(fmu2: Path, tmp_path: Path) -> None:
