@@ -5,12 +5,13 @@
 #   make hil          the live multi-process tests (broker, gateway, rig) apart
 #   make lint         ruff over the tree (rules in pyproject.toml)
 #   make wheel-smoke  the built wheel in a fresh venv, run from outside the checkout
+#   make fuzz         the fuzz run: 10^6 frames, one per call, the figures as JSON
 PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: test hil demo venv clean bench eval lint wheel-smoke
+.PHONY: test hil demo venv clean bench eval lint wheel-smoke fuzz
 
 venv: $(STAMP)
 
@@ -41,6 +42,10 @@ lint: $(STAMP)
 
 wheel-smoke: $(STAMP)
 	$(PY) .ci/wheel_smoke.py
+
+# the fuzz run: 10^6 frames of garbage and a genuine drive, one frame per call (vdyn.hil.fuzz)
+fuzz: $(STAMP)
+	$(PY) -m vdyn.hil.fuzz --frames 1000000 --json
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

@@ -12,7 +12,7 @@ Example
 >>> bank = EstimatorBank(config.estimator, config.corners, backend="numba")
 >>> bank.warm_up()
 >>> out = bank.step(y, valid, speed, xd_o)     # y (4, 3), valid (4, 3), speed, xd_o (4,)
->>> out.body_vel, out.wheel_vel, out.tire_force, out.reset, out.converged
+>>> out.body_vel, out.wheel_vel, out.tire_force, out.reset, out.converged, out.fault
 >>> bank.close()                               # the FMU instances, when it opened them
 """
 
@@ -47,7 +47,9 @@ class BankOutput:
     x (4, 5) states; std (4, 5) their standard deviations; body_vel = x[:, 1], wheel_vel =
     x[:, 3] (m/s); tire_force (4,) total tire load >= 0 (N); reset (4,) this step reset the
     corner; nis (4,) normalised innovation squared (0 without measurements or on a reset);
-    converged (4,) the corner ran CONVERGE_TIME without a reset.
+    converged (4,) the posterior std of xd_b and xd_w within the corner's bounds
+    (:func:`~vdyn.estimator.health.covariance_bounds`); fault (4, 3) the measurement channels
+    [acc_b, acc_w, z_d] the fault monitor has excluded (:mod:`vdyn.estimator.adaptive`).
     """
 
     x: Array
@@ -58,6 +60,7 @@ class BankOutput:
     reset: np.ndarray
     nis: Array
     converged: np.ndarray
+    fault: np.ndarray
 
 
 class EstimatorBank:
@@ -101,9 +104,14 @@ class EstimatorBank:
         self.kind = config.kind
         self.backend = backend
         self.health = hl.Health(config, N_CORNER)
+        bounds = [hl.covariance_bounds(config, p) for p in self.corners]
+        self.health.bounds[:] = [b for b, _ in bounds]
+        self._safe = [np.array(s) for _, s in bounds]  # the safe factor diag per corner
         self._strict = False  # warm_up: let model errors out
         if backend == "numpy":
             self._filters = self._make_filters(models)
+            for c in range(N_CORNER):
+                self._reset_filter(c)
         else:
             from vdyn.estimator.compiled import CompiledBank
 
@@ -120,6 +128,15 @@ class EstimatorBank:
             return [ModelEKF(m, self.config) for m in models]  # type: ignore[misc]
         ms = models if models is not None else [NativeModel(p) for p in self.corners]
         return [SRUKF(m, self.config) for m in ms]
+
+    def _reset_filter(self, c: int) -> None:
+        """The safe state of the reference filter of corner ``c``: x = 0, the safe factor."""
+        f = self._filters[c]
+        f.reset()
+        if isinstance(f, SRUKF):
+            f.S_x = np.diag(self._safe[c])
+        else:
+            f.P = np.diag(self._safe[c] ** 2)
 
     def warm_up(self) -> None:
         """Compile (numba) and run one dry step; leaves the bank in its reset state."""
@@ -144,7 +161,7 @@ class EstimatorBank:
         """Put one corner (index 0..3) or all into the safe state."""
         for c in range(N_CORNER) if corner is None else (corner,):
             if self.backend == "numpy":
-                self._filters[c].reset()
+                self._reset_filter(c)
             else:
                 self._compiled.reset(c)
             self.health.clear(c)
@@ -162,11 +179,11 @@ class EstimatorBank:
         if self.kind != "srukf_xo":
             xd_o = np.zeros(N_CORNER)  # ignored: a missing obstacle sensor is no fault
         if self.backend == "numba":
-            x, std, tire, nis, reset, conv = self._compiled.step(
+            x, std, tire, nis, reset, conv, fault = self._compiled.step(
                 np.ascontiguousarray(y), np.ascontiguousarray(valid), v,
                 np.ascontiguousarray(xd_o))
             return BankOutput(x, std, x[:, qc.XD_B].copy(), x[:, qc.XD_W].copy(), tire, reset,
-                              nis, conv)
+                              nis, conv, fault)
         return self._step_numpy(y, valid, v, xd_o)
 
     def _step_numpy(self, y: Array, valid: np.ndarray, v: float, xd_o: Array) -> BankOutput:
@@ -175,6 +192,7 @@ class EstimatorBank:
         tire = np.empty(N_CORNER)
         nis = np.zeros(N_CORNER)
         reset = np.zeros(N_CORNER, dtype=bool)
+        fault = np.zeros((N_CORNER, 3), dtype=bool)
         for c, f in enumerate(self._filters):
             if not hl.finite_inputs(y[c], valid[c], v, float(xd_o[c])):
                 cause = hl.CAUSE_INPUT
@@ -190,16 +208,17 @@ class EstimatorBank:
                 nis[c] = n
             self.health.record(c, cause)
             if cause != hl.CAUSE_NONE:
-                f.reset()
+                self._reset_filter(c)
                 reset[c] = True
                 nis[c] = 0.0
+            fault[c] = f.adapter.fault
             x[c] = f.x
             std[c] = _std(f)
             # the safe state carries the static load (and a NaN speed must not reach it)
             vc, u = (0.0, 0.0) if reset[c] else (v, float(xd_o[c]))
             tire[c] = qc.tire_force(f.x, vc, u, self.corners[c])
         return BankOutput(x, std, x[:, qc.XD_B].copy(), x[:, qc.XD_W].copy(), tire, reset, nis,
-                          self.health.converged())
+                          self.health.converged(std, reset), fault)
 
 
 def _std(f: SRUKF | EKF) -> Array:

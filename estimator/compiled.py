@@ -2,11 +2,13 @@
 state and work buffers, and calls :func:`vdyn.estimator.kernels.bank_step` once per sample.
 
 Packing (indices in :mod:`vdyn.estimator.kernels`): a model row per corner
-``[m_b, m_w, k_b, k_w, d_w, i_a, i_b, F_f,const, epsilon_f, beta, n_points, v_1..v_N, F_1..F_N]``
-(maps padded to the longest one), a float constant vector ``[T_s, gamma, W0m, W0c, Wi, sqrt(Q)
-diag (5), sqrt(R) diag (3), sqrt(P_ini) diag (5), NIS gates dof 0..3, adaptive R gain a,
-threshold kappa, lambda_max, channels adapted (3)]`` and an int vector
-``[substeps, redraw, nis_reset_steps, converge_steps]``.
+``[m_b, m_w, k_b, k_w, d_w, i_a, i_b, F_f,const, epsilon_f, beta, n_points, g, bound std xd_b,
+bound std xd_w, safe factor diag (5), v_1..v_N, F_1..F_N]`` (maps padded to the longest one;
+bounds and safe factor from :func:`vdyn.estimator.health.covariance_bounds`), a float constant
+vector ``[T_s, gamma, W0m, W0c, Wi, sqrt(Q) diag (5), sqrt(R) diag (3), sqrt(P_ini) diag (5),
+NIS gates dof 0..3, adaptive R gain a, threshold kappa, lambda_max, channels adapted (3), fault
+monitor gain g, fault thresholds (3)]`` and an int vector ``[substeps, redraw,
+nis_reset_steps]``.
 """
 
 from __future__ import annotations
@@ -16,20 +18,23 @@ from collections.abc import Sequence
 import numpy as np
 from vdyn.estimator import health as hl
 from vdyn.estimator import kernels as kn
-from vdyn.estimator.adaptive import smoothing_gain
+from vdyn.estimator.adaptive import fault_gain, smoothing_gain
 from vdyn.estimator.params import GRAVITY, EstimatorConfig, VehicleParams
 from vdyn.estimator.sigma_points import Array, merwe_weights
 
 
-def pack_models(corners: Sequence[VehicleParams]) -> Array:
+def pack_models(corners: Sequence[VehicleParams], config: EstimatorConfig) -> Array:
     """(n_corner, P_MAP + 2 N) model rows."""
     n_map = max(len(p.damper_velocity) for p in corners)
     M = np.zeros((len(corners), kn.P_MAP + 2 * n_map))
     for c, p in enumerate(corners):
-        M[c, :kn.P_MAP] = (p.body_mass, p.wheel_mass, p.spring_stiffness, p.tire_stiffness,
-                           p.tire_damping, p.transmission_ratio, p.transmission_slope,
-                           p.friction_force, p.friction_epsilon, p.road_beta,
-                           len(p.damper_velocity), GRAVITY)
+        M[c, :kn.P_BND_B] = (p.body_mass, p.wheel_mass, p.spring_stiffness, p.tire_stiffness,
+                             p.tire_damping, p.transmission_ratio, p.transmission_slope,
+                             p.friction_force, p.friction_epsilon, p.road_beta,
+                             len(p.damper_velocity), GRAVITY)
+        bound, safe = hl.covariance_bounds(config, p)
+        M[c, kn.P_BND_B:kn.P_BND_W + 1] = bound
+        M[c, kn.P_SAFE:kn.P_SAFE + 5] = safe
         n = len(p.damper_velocity)
         M[c, kn.P_MAP:kn.P_MAP + n] = p.damper_velocity
         M[c, kn.P_MAP + n_map:kn.P_MAP + n_map + n] = p.damper_force
@@ -54,13 +59,16 @@ def pack_consts(config: EstimatorConfig) -> Array:
     C[kn.C_ADK] = config.adaptive_r_threshold
     C[kn.C_ADM] = config.adaptive_r_max
     C[kn.C_ADC:kn.C_ADC + 3] = config.adaptive_r_channels
+    C[kn.C_QGL] = config.road_noise_lost
+    C[kn.C_FG] = fault_gain(config)
+    C[kn.C_FON:kn.C_FON + 3] = kn.FAULT_ON
     return C
 
 
 def pack_iconsts(config: EstimatorConfig, redraw: bool = True) -> np.ndarray:
     """The int constants of the kernels."""
-    return np.array([config.integration_substeps, int(redraw), config.nis_reset_steps,
-                     hl.converge_steps(config)], dtype=np.int64)
+    return np.array([config.integration_substeps, int(redraw), config.nis_reset_steps],
+                    dtype=np.int64)
 
 
 class CompiledBank:
@@ -75,7 +83,7 @@ class CompiledBank:
                  health: hl.Health, redraw: bool = True) -> None:
         n = len(corners)
         self.ekf = config.kind == "ekf"
-        self.M = pack_models(corners)
+        self.M = pack_models(corners, config)
         self.C = pack_consts(config)
         self.I = pack_iconsts(config, redraw)
         self.H = health.counters
@@ -88,11 +96,11 @@ class CompiledBank:
 
     def reset(self, c: int) -> None:
         """The safe state of corner ``c`` (health counters are the caller's)."""
-        kn._reset_corner(self.ekf, self.x[c], self.S[c], self.aux[c], self.C)
+        kn._reset_corner(self.ekf, self.x[c], self.S[c], self.aux[c], self.M[c])
 
     def step(self, y: Array, valid: np.ndarray, v: float, xd_o: Array
-             ) -> tuple[Array, Array, Array, Array, np.ndarray, np.ndarray]:
-        """One sample; returns fresh (x, std, tire_force, nis, reset, converged)."""
+             ) -> tuple[Array, Array, Array, Array, np.ndarray, np.ndarray, np.ndarray]:
+        """One sample; returns fresh (x, std, tire_force, nis, reset, converged, fault)."""
         n = self.x.shape[0]
         out_x = np.empty((n, kn.NX))
         out_std = np.empty((n, kn.NX))
@@ -100,10 +108,11 @@ class CompiledBank:
         out_nis = np.empty(n)
         out_reset = np.empty(n, dtype=np.bool_)
         out_conv = np.empty(n, dtype=np.bool_)
+        out_fault = np.empty((n, 3), dtype=np.bool_)
         kn.bank_step(self.ekf, self.x, self.S, self.aux, self.H, y, valid, v, xd_o, self.M,
                      self.C, self.I, self.work, out_x, out_std, out_tire, out_nis, out_reset,
-                     out_conv)
-        return out_x, out_std, out_tire, out_nis, out_reset, out_conv
+                     out_conv, out_fault)
+        return out_x, out_std, out_tire, out_nis, out_reset, out_conv, out_fault
 
 
 __all__ = ["CompiledBank", "pack_models", "pack_consts", "pack_iconsts"]

@@ -101,7 +101,9 @@ class LinearisedUpdate:
         self.P = IKH @ self.P @ IKH.T + K @ R @ K.T  # Joseph form
         e = solve_lower(L, nu)
         self.nis = float(e @ e)  # nu' S^-1 nu
-        self.adapter.observe(idx, nu, np.diagonal(HPH) + np.diagonal(self.R)[idx])  # 9.
+        s = np.diagonal(HPH) + np.diagonal(self.R)[idx]
+        HQH = (H**2) @ np.diagonal(self.Q)  # diag(H Q H'): s0 is without this step's Q
+        self.adapter.observe(idx, nu, s, s - HQH)  # 9.
         return self.nis
 
 

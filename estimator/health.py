@@ -20,23 +20,43 @@ with the defaults (p = 0.9999, 50 steps = 0.2 s) the filter has re-locked long b
 count is reached, so only a filter that has truly diverged is reset (tested in
 ``tests/estimator/test_health.py``).
 
-``converged`` is True once the corner has run ``CONVERGE_TIME`` without a reset (also after
-start-up): the covariance has then left P_ini and settled, so the gateway reports INVALID before.
+``converged`` is a statement of the filter about itself, not a count of cycles: the posterior
+std of the body and the wheel velocity (xd_b, xd_w) is at most ``CONVERGE_FACTOR`` times its
+steady state. The steady state and the safe factor come from the corner's own filter
+(:func:`covariance_bounds`): run at static equilibrium with every measurement until its factor
+settles (the steady state), then ``OUTAGE_TIME`` without any measurement (the safe factor's velocity
+entries: what the filter knows of xd_b, xd_w after an outage, and after a reset, which forgets
+the state as an outage does; positions and road keep P_ini).
+A reset corner therefore starts as uncertain as after a 0.5 s outage and is converged once its
+measurements have brought its covariance back; an outage makes the covariance grow and the corner
+unconverged until it has re-converged. The gateway reports a corner INVALID while it is not
+converged.
 """
 
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 
 # the causes and the state limit are defined with the compiled kernels, which freeze them
-from vdyn.estimator.kernels import CAUSE_INPUT, CAUSE_NIS, CAUSE_NONE, CAUSE_NUMERIC, STATE_LIMIT
-from vdyn.estimator.params import EstimatorConfig
+from vdyn.estimator.kernels import (
+    CAUSE_INPUT,
+    CAUSE_NIS,
+    CAUSE_NONE,
+    CAUSE_NUMERIC,
+    CONVERGE_FACTOR,
+    STATE_LIMIT,
+)
+from vdyn.estimator.params import EstimatorConfig, VehicleParams
 
 CAUSE_NAMES = ("none", "input", "numeric", "nis")
 
-CONVERGE_TIME = 0.5  # s without a reset until an estimate counts as converged
+SETTLE_TIME = 2.0  # s at equilibrium with every measurement: the steady-state factor
+OUTAGE_TIME = 0.5  # s without measurements from the steady state: the safe factor
+REFERENCE_SPEED = 10.0  # m/s of the road model during both
+XD_B, XD_W = 1, 3
 
 
 def chi2_sf(x: float, dof: int) -> float:
@@ -80,9 +100,41 @@ def nis_gates(probability: float) -> np.ndarray:
     return gates
 
 
-def converge_steps(config: EstimatorConfig) -> int:
-    """Samples of ``CONVERGE_TIME``."""
-    return int(math.ceil(CONVERGE_TIME / config.sample_time - 1e-9))
+@lru_cache(maxsize=64)
+def covariance_bounds(config: EstimatorConfig, params: VehicleParams
+                      ) -> tuple[tuple[float, float], tuple[float, ...]]:
+    """((bound on std xd_b, bound on std xd_w), safe factor diag (5)) of one corner's filter.
+
+    The NumPy reference of ``config.kind`` on the native corner model, at static equilibrium
+    (x = 0, y = 0, ``REFERENCE_SPEED``): ``SETTLE_TIME`` with every measurement gives the
+    steady-state std, of which ``CONVERGE_FACTOR`` times is the bound; then ``OUTAGE_TIME``
+    of prediction only gives the safe factor's velocities (sqrt of its diagonal); its positions
+    and road state keep sqrt(P_ini): x = 0 is the static equilibrium they are deviations from,
+    and an inflated position prior costs the body velocity R^2 for tens of seconds (Table 2
+    SR-UKF_opt 0.918 -> 0.911 measured with the whole outage factor)."""
+    from vdyn.estimator.ekf import EKF
+    from vdyn.estimator.model import NativeModel
+    from vdyn.estimator.srukf import SRUKF
+
+    f = EKF(params, config) if config.kind == "ekf" else SRUKF(NativeModel(params), config)
+    y = np.zeros(3)
+    every, none = np.ones(3, dtype=bool), np.zeros(3, dtype=bool)
+    for valid, duration in ((every, SETTLE_TIME), (none, OUTAGE_TIME)):
+        for _ in range(int(round(duration / config.sample_time))):
+            f.step(y, valid, REFERENCE_SPEED, 0.0)
+            f.x[:] = 0.0  # stay at the equilibrium: only the covariance moves
+        if valid is every:
+            ss = _std_of(f)
+    bound = (CONVERGE_FACTOR * float(ss[XD_B]), CONVERGE_FACTOR * float(ss[XD_W]))
+    safe = np.sqrt(config.initial_covariance_factor) * np.asarray(config.process_noise, float)
+    out = _std_of(f)
+    safe[XD_B], safe[XD_W] = out[XD_B], out[XD_W]
+    return bound, tuple(float(v) for v in safe)
+
+
+def _std_of(f) -> np.ndarray:
+    P = f.P
+    return np.sqrt(np.maximum(np.diagonal(P), 0.0))
 
 
 def finite_inputs(y: np.ndarray, valid: np.ndarray, v: float, xd_o: float) -> bool:
@@ -109,7 +161,8 @@ class Health:
     def __init__(self, config: EstimatorConfig, n_corner: int = 4) -> None:
         self.gates = nis_gates(config.nis_gate_probability)
         self.reset_steps = config.nis_reset_steps
-        self.converge_steps = converge_steps(config)
+        # (n, 2) bounds on the posterior std of xd_b, xd_w (set by the bank)
+        self.bounds = np.full((n_corner, 2), np.inf)
         # one (n, 4) array, shared with the compiled kernels; the attributes are column views
         self.counters = np.zeros((n_corner, 4), dtype=np.int64)
         self.fail_count = self.counters[:, 0]
@@ -145,10 +198,12 @@ class Health:
         self.fail_count[c] = 0
         self.since_reset[c] = 0
 
-    def converged(self) -> np.ndarray:
-        return self.since_reset >= self.converge_steps
+    def converged(self, std: np.ndarray, reset: np.ndarray) -> np.ndarray:
+        """(n,) the posterior std of xd_b and xd_w within the bounds (not on a reset step)."""
+        return ((std[:, XD_B] <= self.bounds[:, 0]) & (std[:, XD_W] <= self.bounds[:, 1])
+                & ~reset)
 
 
-__all__ = ["Health", "nis_gates", "converge_steps", "finite_inputs", "factor_healthy",
+__all__ = ["Health", "nis_gates", "covariance_bounds", "finite_inputs", "factor_healthy",
            "CAUSE_NONE", "CAUSE_INPUT", "CAUSE_NUMERIC", "CAUSE_NIS", "CAUSE_NAMES",
-           "CONVERGE_TIME", "STATE_LIMIT"]
+           "CONVERGE_FACTOR", "OUTAGE_TIME", "SETTLE_TIME", "STATE_LIMIT"]

@@ -39,18 +39,33 @@ NS = 2 * NX + 1  # sigma points
 N_Y = 3  # measurements
 # model row (per corner): parameters, number of damper points, gravity, then the damper map
 P_MB, P_MW, P_KB, P_KW, P_DW, P_IA, P_IB, P_FFC, P_EPS, P_BETA, P_NPTS, P_G = range(12)
-P_MAP = 12
+# convergence bounds on the posterior std of xd_b, xd_w and the safe factor diag (health.py)
+P_BND_B, P_BND_W, P_SAFE = 12, 13, 14
+P_MAP = 19
 # float constants
 C_DT, C_GAMMA, C_W0M, C_W0C, C_WI = range(5)
 C_SQQ, C_SQR, C_SINI, C_GATE = 5, 10, 13, 18
 C_ADG, C_ADK, C_ADM = 22, 23, 24  # adaptive R: smoothing gain a, threshold kappa, lambda_max
 C_ADC = 25  # adaptive R: channel k adapted (1.0) or not (0.0), k = 0..2
-N_CONSTS = 28
-# per-corner aux state: EKF damper history [z_last, age, rate], adaptive R <nu^2> (3), <s> (3)
-AUX_PN, AUX_PS = 3, 6
-N_AUX = 9
+C_FG, C_FON = 28, 29  # channel fault monitor: smoothing gain, fault threshold per channel (3)
+C_QGL = 32  # road-state noise std of a step without the wheel acceleration (road_noise_lost)
+N_CONSTS = 33
+# per-corner aux state: EKF damper history [z_last, age, rate], adaptive R <nu^2> (3), <s> (3),
+# the fault monitor's windowed per-channel NIS q (3) and fault flags (3)
+AUX_PN, AUX_PS, AUX_Q, AUX_F = 3, 6, 9, 12
+N_AUX = 15
 # int constants
-I_SUB, I_REDRAW, I_RESET, I_CONV = range(4)
+I_SUB, I_REDRAW, I_RESET = range(3)
+
+# channel fault monitor (adaptive.py): windowed per-channel NIS q_k = <min(nu_k^2 / s_k, cap)>
+FAULT_TAU = 0.05  # s, smoothing time constant of q_k
+FAULT_ON = (1000.0, 8000.0, 2000.0)  # q_k above this: channel k faulty [acc_b, acc_w, z_d]
+FAULT_OFF = 0.5  # ... until q_k falls below FAULT_OFF * FAULT_ON[k]
+FAULT_CAP = 4.0  # one sample adds at most FAULT_CAP * FAULT_ON[k] (bounds the recovery time)
+FAULT_LAMBDA = 1e6  # R scale of a faulty channel (sigma x 1000: excluded, still monitored)
+FAULT_HOLD = 62  # updates a released channel stays reported (0.25 s: the estimate settles)
+# convergence (health.py): posterior std of xd_b, xd_w at most CONVERGE_FACTOR x steady state
+CONVERGE_FACTOR = 2.0
 
 # The work buffer: one flat array, used by each corner in turn (no allocation in the hot path).
 # Region R starts at W_R and holds N_R numbers (shape in the comment); the SR-UKF's and the
@@ -73,6 +88,7 @@ W_SY = W_NU + N_Y  # (3, 3) S_y
 W_GAIN = W_SY + N_YY  # (NX, 3) K
 W_ROW = W_GAIN + N_GAIN  # (3,) a row of P_xy; the 0th point's measurement deviation
 W_SPREAD = W_ROW + N_Y  # (3,) s_k of the adaptive R (step 15)
+W_SPREAD0 = W_SPREAD + N_Y  # (3,) s0_k of the fault monitor: the spread before the redraw
 N_EKF_MATS = 12 * NX * NX  # (12, NX, NX): k, stage point, A, D1..D4, M, Phi, T, H, I - K H
 W_EKF_MATS = 0
 W_EKF_F = W_EKF_MATS + N_EKF_MATS  # (NX,) f(x, u)
@@ -84,8 +100,9 @@ W_EKF_HP = W_EKF_L + N_YY  # (3, NX) H P
 W_EKF_GAIN = W_EKF_HP + N_GAIN  # (NX, 3) K
 W_EKF_HPH = W_EKF_GAIN + N_GAIN  # (3,) diag H P H'
 W_EKF_SPREAD = W_EKF_HPH + N_Y  # (3,) s_k of the adaptive R
+W_EKF_SPREAD0 = W_EKF_SPREAD + N_Y  # (3,) s0_k of the fault monitor (without Q)
 N_P_CHOL = NX * NX  # (NX, NX) Cholesky factor of the EKF's P (the health check)
-W_P_CHOL = max(W_SPREAD, W_EKF_SPREAD) + N_Y
+W_P_CHOL = max(W_SPREAD0, W_EKF_SPREAD0) + N_Y
 N_WORK = W_P_CHOL + N_P_CHOL
 
 
@@ -303,8 +320,10 @@ def _mean_deviations(X, n, W0m, Wi, mean, A):
 
 
 @njit(cache=True, error_model="numpy")
-def _srukf_predict(x, S, v, xdo, m, C, I, work):
-    """Steps 1-5 in place; returns False when the 0th-point downdate fails."""
+def _srukf_predict(x, S, v, xdo, m, C, I, work, wheel=True):
+    """Steps 1-5 in place; returns False when the 0th-point downdate fails. ``wheel`` False (the
+    body but not the wheel acceleration this cycle: a lost wheel frame): the road state gets
+    the noise ``C[C_QGL]`` (``road_noise_lost``) instead of q(x_g) (srukf.SRUKF.step)."""
     gamma, W0m, W0c, Wi = C[C_GAMMA], C[C_W0M], C[C_W0C], C[C_WI]
     X = work[W_SIGMA:W_SIGMA + N_SIGMA].reshape((NS, NX))
     A = work[W_QR:W_QR + N_QR].reshape((3 * NX, NX))
@@ -317,6 +336,8 @@ def _srukf_predict(x, S, v, xdo, m, C, I, work):
     for i in range(NX):
         for j in range(NX):
             A[2 * NX + i, j] = C[C_SQQ + i] if i == j else 0.0
+    if not wheel:
+        A[3 * NX - 1, NX - 1] = C[C_QGL]  # x_g, the last state
     _tria(A, 3 * NX, NX, S)
     for j in range(NX):
         d[j] = X[0, j] - x[j]
@@ -325,7 +346,10 @@ def _srukf_predict(x, S, v, xdo, m, C, I, work):
 
 @njit(cache=True, error_model="numpy")
 def _adapt_scale(aux, k, C):
-    """lambda_k = clip(<nu_k^2> / (kappa <s_k>), 1, lambda_max) (adaptive.NoiseAdapter.scale)."""
+    """lambda_k = clip(<nu_k^2> / (kappa <s_k>), 1, lambda_max), FAULT_LAMBDA for a faulty
+    channel (adaptive.NoiseAdapter.scale)."""
+    if aux[AUX_F + k] > 0.0 and C[C_ADM] > 1.0:
+        return FAULT_LAMBDA
     ps = aux[AUX_PS + k]
     if C[C_ADC + k] != 0.0 and ps > 0.0:
         return min(max(aux[AUX_PN + k] / (C[C_ADK] * ps), 1.0), C[C_ADM])
@@ -333,24 +357,40 @@ def _adapt_scale(aux, k, C):
 
 
 @njit(cache=True, error_model="numpy")
-def _adapt_observe(aux, valid, nu, s, C):
-    """The smoothed <nu_k^2>, <s_k> of the valid channels (adaptive.NoiseAdapter.observe)."""
+def _adapt_observe(aux, valid, nu, s, s0, C):
+    """The smoothed <nu_k^2>, <s_k> of the valid channels and their fault monitor on
+    nu_k^2 / s0_k (adaptive.NoiseAdapter.observe)."""
     a = C[C_ADG]
+    g = C[C_FG]
     c = 0
     for k in range(3):
         if valid[k]:
-            aux[AUX_PN + k] += a * (nu[c] * nu[c] - aux[AUX_PN + k])
+            nu2 = nu[c] * nu[c]
+            aux[AUX_PN + k] += a * (nu2 - aux[AUX_PN + k])
             aux[AUX_PS + k] += a * (s[c] - aux[AUX_PS + k])
+            on = C[C_FON + k]
+            r = min(nu2 / s0[c], FAULT_CAP * on) if s0[c] > 0.0 else FAULT_CAP * on
+            aux[AUX_Q + k] += g * (r - aux[AUX_Q + k])
+            f = aux[AUX_F + k]  # 1 faulty, -n released and still reported for n updates, 0
+            if f > 0.0:
+                if aux[AUX_Q + k] < FAULT_OFF * on:
+                    f = -float(FAULT_HOLD)
+            elif aux[AUX_Q + k] > on:
+                f = 1.0
+            elif f < 0.0:
+                f += 1.0
+            aux[AUX_F + k] = f
             c += 1
 
 
 @njit(cache=True, error_model="numpy")
-def _srukf_observe(aux, valid, mv, C, work):
+def _srukf_observe(aux, valid, mv, C, I, work):
     """Step 15: s_k = sum_i Wc_i (Y_ik - y^_k)^2 + R_k into the adaptive means."""
     W0c, Wi = C[C_W0C], C[C_WI]
     Y = work[W_YSIG:W_YSIG + N_YSIG].reshape((NS, 3))
     yh, nu = work[W_YMEAN:W_YMEAN + N_Y], work[W_NU:W_NU + N_Y]
     s = work[W_SPREAD:W_SPREAD + N_Y]
+    s0 = work[W_SPREAD0:W_SPREAD0 + N_Y]
     c = 0
     for k in range(3):
         if valid[k]:
@@ -359,7 +399,34 @@ def _srukf_observe(aux, valid, mv, C, work):
                 t += Wi * (Y[i, c] - yh[c]) ** 2
             s[c] = t + C[C_SQR + k] ** 2
             c += 1
-    _adapt_observe(aux, valid, nu, s, C)
+    if not I[I_REDRAW]:
+        for c in range(mv):
+            s0[c] = s[c]
+    _adapt_observe(aux, valid, nu, s, s0, C)
+
+
+@njit(cache=True, error_model="numpy")
+def _srukf_spread0(valid, mv, v, xdo, m, C, work):
+    """s0_k = sum_i Wc_i (h(X_i^-)_k - mean)^2 + R_k of the propagated points, before the redraw
+    adds Q (the fault monitor's predicted variance); uses the Y region as scratch."""
+    W0m, W0c, Wi = C[C_W0M], C[C_W0C], C[C_WI]
+    X = work[W_SIGMA:W_SIGMA + N_SIGMA].reshape((NS, NX))
+    rk = work[W_STAGES:W_STAGES + N_STAGES].reshape((5, NX))
+    Y = work[W_YSIG:W_YSIG + N_YSIG].reshape((NS, 3))
+    s0 = work[W_SPREAD0:W_SPREAD0 + N_Y]
+    for i in range(NS):
+        _meas(X, i, v, xdo, m, rk, Y)
+    c = 0
+    for k in range(3):
+        if valid[k]:
+            mean = W0m * Y[0, k]
+            for i in range(1, NS):
+                mean += Wi * Y[i, k]
+            t = W0c * (Y[0, k] - mean) ** 2
+            for i in range(1, NS):
+                t += Wi * (Y[i, k] - mean) ** 2
+            s0[c] = t + C[C_SQR + k] ** 2
+            c += 1
 
 
 @njit(cache=True, error_model="numpy")
@@ -374,6 +441,7 @@ def _srukf_innovation(x, S, aux, y, valid, mv, v, xdo, m, C, I, work):
     b = work[W_ROW:W_ROW + N_Y]
     Sy = work[W_SY:W_SY + N_YY].reshape((3, 3))
     if I[I_REDRAW]:
+        _srukf_spread0(valid, mv, v, xdo, m, C, work)
         _sigma(x, S, gamma, X)  # 6.
     for i in range(NS):  # 7. Y = h(X), the valid columns packed to the left
         _meas(X, i, v, xdo, m, rk, Y)
@@ -430,7 +498,7 @@ def _srukf_correct(x, S, mv, C, work):
 @njit(cache=True, error_model="numpy")
 def _srukf_corner(x, S, aux, y, valid, v, xdo, m, C, I, work):
     """One SR-UKF step of a corner in place; returns (nis, dof, ok)."""
-    if not _srukf_predict(x, S, v, xdo, m, C, I, work):
+    if not _srukf_predict(x, S, v, xdo, m, C, I, work, valid[1] or not valid[0]):
         return 0.0, 0, False
     mv = 0
     for k in range(3):
@@ -442,7 +510,7 @@ def _srukf_corner(x, S, aux, y, valid, v, xdo, m, C, I, work):
         return 0.0, mv, False
     nis, ok = _srukf_correct(x, S, mv, C, work)
     if ok:
-        _srukf_observe(aux, valid, mv, C, work)
+        _srukf_observe(aux, valid, mv, C, I, work)
     return nis, mv, ok
 
 
@@ -710,15 +778,21 @@ def _ekf_corner(x, P, aux, y, valid, v, xdo, m, C, I, work):
     if mv == 0:
         return 0.0, 0, True
     nis, ok = _ekf_correct(x, P, mv, work)
-    if ok:  # 9. s_k = (H P H')_kk + R_k into the adaptive means
+    if ok:  # 9. s_k = (H P H')_kk + R_k into the adaptive means, s0_k without H Q H'
         hph, nu = work[W_EKF_HPH:W_EKF_HPH + N_Y], work[W_EKF_NU:W_EKF_NU + N_Y]
+        Hm = work[W_EKF_MATS:W_EKF_MATS + N_EKF_MATS].reshape((12, NX, NX))[10, 0:3]
         s = work[W_EKF_SPREAD:W_EKF_SPREAD + N_Y]
+        s0 = work[W_EKF_SPREAD0:W_EKF_SPREAD0 + N_Y]
         c = 0
         for k in range(3):
             if valid[k]:
                 s[c] = hph[c] + C[C_SQR + k] ** 2
+                t = 0.0
+                for j in range(NX):
+                    t += Hm[c, j] * Hm[c, j] * C[C_SQQ + j] ** 2
+                s0[c] = s[c] - t
                 c += 1
-        _adapt_observe(aux, valid, nu, s, C)
+        _adapt_observe(aux, valid, nu, s, s0, C)
     return nis, mv, ok
 
 
@@ -726,10 +800,12 @@ def _ekf_corner(x, P, aux, y, valid, v, xdo, m, C, I, work):
 
 @njit(cache=True, error_model="numpy")
 def bank_step(ekf, x, S, aux, H, y, valid, v, xdo, M, C, I, work,
-              out_x, out_std, out_tire, out_nis, out_reset, out_conv):
+              out_x, out_std, out_tire, out_nis, out_reset, out_conv, out_fault):
     """One sample of every corner: the filter step, the health rules, the outputs.
 
-    ``S`` holds the lower factors S_x (SR-UKF) or the covariances P (EKF, ``ekf = True``).
+    ``out_conv``: the posterior std of xd_b and xd_w within the corner's bounds (model row);
+    ``out_fault`` (n, 3): the channels the fault monitor excludes. ``S`` holds the lower
+    factors S_x (SR-UKF) or the covariances P (EKF, ``ekf = True``).
     """
     for c in range(x.shape[0]):
         cause = CAUSE_NONE if _inputs_finite(y[c], valid[c], v, xdo[c]) else CAUSE_INPUT
@@ -751,12 +827,13 @@ def bank_step(ekf, x, S, aux, H, y, valid, v, xdo, M, C, I, work,
         _record(H, c, cause)
         u, vc = xdo[c], v
         if cause != CAUSE_NONE:
-            _reset_corner(ekf, x[c], S[c], aux[c], C)
+            _reset_corner(ekf, x[c], S[c], aux[c], M[c])
             nis = 0.0
             u, vc = 0.0, 0.0
         out_reset[c] = cause != CAUSE_NONE
         out_nis[c] = nis
-        out_conv[c] = H[c, 1] >= I[I_CONV]
+        for k in range(3):
+            out_fault[c, k] = aux[c, AUX_F + k] != 0.0
         for j in range(NX):
             out_x[c, j] = x[c, j]
             if ekf:
@@ -766,16 +843,18 @@ def bank_step(ekf, x, S, aux, H, y, valid, v, xdo, M, C, I, work,
                 for k in range(NX):
                     t += S[c, j, k] * S[c, j, k]
                 out_std[c, j] = math.sqrt(t)
+        out_conv[c] = (cause == CAUSE_NONE and out_std[c, 1] <= M[c, P_BND_B]
+                       and out_std[c, 3] <= M[c, P_BND_W])
         out_tire[c] = _tire_force(x[c], vc, u, M[c])
 
 
 @njit(cache=True, error_model="numpy")
-def _reset_corner(ekf, x, S, aux, C):
-    """The safe state: x = 0, S_x = sqrt(P_ini) (or P = P_ini), no damper history, adaptive R
-    means cleared (lambda = 1)."""
+def _reset_corner(ekf, x, S, aux, m):
+    """The safe state: x = 0, S_x = the corner's safe factor (model row; P its square), no
+    damper history, adaptive R means and fault monitor cleared (lambda = 1)."""
     for i in range(NX):
         x[i] = 0.0
         for j in range(NX):
             S[i, j] = 0.0
-        S[i, i] = C[C_SINI + i] ** 2 if ekf else C[C_SINI + i]
+        S[i, i] = m[P_SAFE + i] ** 2 if ekf else m[P_SAFE + i]
     aux[:] = 0.0

@@ -85,7 +85,9 @@ class SRUKF:
        12. x       = x^- + K (y - y^)
        13. S_x     = cholupdate(S_x^-, K S_y, -1)                    (m rank-1 downdates)
        14. NIS     = |S_y^-1 (y - y^)|^2
-       15. <nu^2>, <s> <- smoothed nu_k^2, s_k = sum_i Wc_i (Y_ik - y^_k)^2 + R_k
+       15. <nu^2>, <s> <- smoothed nu_k^2, s_k = sum_i Wc_i (Y_ik - y^_k)^2 + R_k; the fault
+           monitor's q_k <- smoothed nu_k^2 / s0_k, s0_k the same spread of h(X_i^-) (before
+           the redraw of step 6: without Q)
 
     Lambda = diag(lambda_k) is the innovation-based adaptive measurement noise of
     :mod:`vdyn.estimator.adaptive` (Mehra 1972, Sage & Husa 1969): lambda_k = clip(<nu_k^2> /
@@ -161,6 +163,7 @@ class SRUKF:
         if not ok:
             self.ok = False
             return 0.0
+        s0 = self._spread0(idx, v, xd_o)  # 15. (before the redraw: without Q)
         P_xy = (w.Wc[:, None] * (X - self.x)).T @ DY  # 10.
         K = solve_lower_t(S_y, solve_lower(S_y, P_xy.T)).T  # 11. S_y S_y^T K^T = P_xy^T
         nu = np.asarray(y, dtype=float)[idx] - y_hat
@@ -175,13 +178,34 @@ class SRUKF:
         self.S_x = S
         e = solve_lower(S_y, nu)  # 14.
         self.nis = float(e @ e)
-        self.adapter.observe(idx, nu, w.Wc @ DY**2 + self.sqrt_R[idx] ** 2)  # 15.
+        self.adapter.observe(idx, nu, w.Wc @ DY**2 + self.sqrt_R[idx] ** 2, s0)  # 15.
         self._X = None
         return self.nis
 
+    def _spread0(self, idx: np.ndarray, v: float, xd_o: float) -> Array | None:
+        """s0 = sum_i Wc_i (h(X_i^-) - mean)^2 + R of the propagated points (the fault monitor's
+        variance without this step's Q); None without a redraw (then s0 = s)."""
+        if not self.redraw or self._X is None:
+            return None
+        w = self.weights
+        Y = self.model.measurements(self._X, v, xd_o)[:, idx]
+        return w.Wc @ (Y - w.Wm @ Y) ** 2 + self.sqrt_R[idx] ** 2
+
     def step(self, y: Array, valid: Array, v: float, xd_o: float = 0.0) -> float:
-        """predict then update; returns the NIS."""
-        self.predict(v, xd_o)
+        """predict then update; returns the NIS. A step with the body but without the
+        wheel acceleration (a lost wheel frame, or its acc_w signal invalid) predicts with the
+        road-state noise ``road_noise_lost`` instead of q(x_g), sized for a road state the wheel
+        acceleration pins every step; a step without any measurement (an outage) keeps q(x_g)."""
+        if valid[1] or not valid[0]:
+            self.predict(v, xd_o)
+        else:
+            sqrt_Q = self.sqrt_Q
+            self.sqrt_Q = sqrt_Q.copy()
+            self.sqrt_Q[4, 4] = self.config.road_noise_lost
+            try:
+                self.predict(v, xd_o)
+            finally:
+                self.sqrt_Q = sqrt_Q
         if not self.ok:
             return 0.0
         return self.update(y, valid, v, xd_o)

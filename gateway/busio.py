@@ -8,6 +8,10 @@ remote client's ``ConnectionRefusedError``/``ConnectionResetError``/``BrokenPipe
 ``struct.error`` (a garbled frame from a dying connection) and python-can-remote's
 ``WebsocketClosed`` (a vanished broker). A ``[can]`` table the interface refuses is a
 configuration error naming ``can`` (a ConfigError, never retried).
+
+The ``[can]`` table is the bus's whole configuration (docs/configuration.md): its keys are
+checked against the interface (:func:`vdyn.config.check_can_table`, also at load), and
+python-can's own configuration sources (``~/can.conf``, ``CAN_*`` variables) are not read.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from typing import Any
 
 import can
 
+from vdyn.config import check_can_table
 from vdyn.errors import ConfigError
 
 log = logging.getLogger("vdyn.gateway")
@@ -33,18 +38,25 @@ except ImportError:
 
 
 def check_can(can_table: dict[str, Any]) -> None:
-    """Refuse at start an interface python-can does not know (ConfigError naming the key)."""
-    if can_table.get("interface") not in can.VALID_INTERFACES:
-        raise ConfigError(f'key "can.interface" must be a python-can interface '
-                          f'(one of {", ".join(sorted(can.VALID_INTERFACES))}), not '
-                          f'{can_table.get("interface")!r}', "can.interface")
+    """Refuse at start an interface python-can does not know or a key it does not take
+    (ConfigError naming the key; :func:`vdyn.config.check_can_table`)."""
+    check_can_table(can_table)
 
 
 def open_bus(can_table: dict[str, Any]) -> can.BusABC:
-    """``can.Bus(**[can])``; an unknown interface or a refused keyword is a ConfigError."""
+    """``can.Bus(**[can])`` with python-can's configuration files and variables ignored; an
+    unknown interface, key or a refused keyword is a ConfigError."""
     check_can(can_table)
+    kwargs = dict(can_table)
+    if isinstance(kwargs.get("state"), str):  # what python-can's config loading would convert
+        try:
+            kwargs["state"] = can.BusState[kwargs["state"].upper()]
+        except KeyError:
+            raise ConfigError(f'key "can.state" must be one of '
+                              f'{", ".join(s.name for s in can.BusState)}, not '
+                              f'{kwargs["state"]!r}', "can.state") from None
     try:
-        return can.Bus(**can_table)
+        return can.Bus(**kwargs, ignore_config=True)
     except (TypeError, ValueError) as err:
         raise ConfigError(f'table "can" is refused by python-can: {err}', "can") from err
 

@@ -5,15 +5,27 @@ Per frame, in this order (the first failure decides the :class:`FrameStatus`):
 1. format: a data frame, classic CAN, the identifier's 11/29-bit flag as in the DBC;
 2. DLC: exactly the DBC length;
 3. CRC: AUTOSAR E2E Profile 1 (data ID = identifier, mode BOTH);
-4. alive counter (E2E Profile 1 state machine): 15 is invalid; the same counter again is
-   ``REPEATED`` (a replayed frame is not fresh data); a step of 1..``max_delta_counter`` is
-   ``OK``/``OK_SOME_LOST``; a larger step is ``WRONG_SEQUENCE`` and the next frame must
-   continue from it; the first frame (at start or after a timeout) is ``INITIAL``: its counter
-   is latched, its data not used;
-5. hysteresis (after opendbc's ``MessageState``/``MAX_BAD_COUNTER``): each bad frame adds one
-   (up to ``max_bad_frames``), each good one removes one; reaching ``max_bad_frames`` makes the
-   message unhealthy, and it stays so (good frames are ``UNHEALTHY``, not used) until the count
-   is back at 0, so a flapping sender does not flap the estimate;
+4. alive counter (E2E Profile 1, counter 0..14; 15 is invalid): the message keeps one
+   **accepted sequence**. A frame whose counter steps it by 1..``max_delta_counter`` is
+   ``OK``/``OK_SOME_LOST`` and moves it on. Any other frame is rejected **by itself** and
+   leaves the accepted sequence as it was: the same counter again is ``REPEATED`` (a replayed
+   frame is not fresh data), a larger step is ``WRONG_SEQUENCE``. So an injected frame (a stale
+   replay, a flood) costs only itself, never the genuine frames after it. A jump is believed
+   only when the following frames confirm it: a frame off the accepted sequence starts (or
+   continues, by 1..``max_delta_counter``) a *candidate* sequence, and a candidate is adopted on
+   its :data:`RESYNC_FRAMES`-th frame (that frame is used, ``OK_SOME_LOST``; the ones before it
+   are ``sequence``) provided no frame continued the accepted sequence meanwhile (every accepted
+   frame drops the candidates: the accepted sender is alive, the jump was not its restart). A
+   payload refused so is remembered for the timeout: a copy of it coming again is ``REPEATED``
+   even where its counter fits (a flood of one captured frame). The first frame (at start or
+   after ``timeout_factor`` cycle times of silence) is ``INITIAL``: its counter is latched, its
+   data not used;
+5. hysteresis (after opendbc's ``MessageState``/``MAX_BAD_COUNTER``): each broken frame (format,
+   DLC, CRC, counter 15) adds one (up to ``max_bad_frames``), each good one removes one; frames
+   off the accepted sequence do not count (they may be another sender's, see 4); reaching
+   ``max_bad_frames`` makes the message unhealthy, and it stays so (good frames are
+   ``UNHEALTHY``, not used) until the count is back at 0, so a flapping sender does not flap
+   the estimate;
 6. per signal (``signal_ok``, counted as ``range`` or ``stuck``): plausibility range (the DBC
    minimum/maximum) and stuck-at (``stuck_frames`` identical raw values of a sensor that should
    move: the accelerometers and the damper potentiometer; rates, speed and obstacle velocity may
@@ -31,6 +43,7 @@ exception.
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from enum import IntEnum
 
@@ -42,6 +55,17 @@ from vdyn.config import ChecksConfig
 
 #: signals of sensors that always move (noise at least): candidates for stuck-at detection
 MOVING_SIGNALS = frozenset({"Accel", "DamperDefl", "AccelZ"})
+
+#: frames of a new counter sequence (each continuing the one before by 1..max_delta_counter,
+#: none continuing the accepted sequence in between) after which it replaces the accepted
+#: sequence: a sender restart costs RESYNC_FRAMES - 1 frames, a replayed or injected frame
+#: between the genuine ones never takes the sequence over
+RESYNC_FRAMES = 3
+#: candidate sequences followed at once (the oldest is forgotten beyond)
+MAX_CANDIDATES = 4
+#: payloads refused as off-sequence that are remembered, each for ``timeout`` after it was last
+#: refused, and refused again (``repeated``) even where their counter fits the sequence
+REFUSED_MEMORY = 32
 
 
 class FrameStatus(IntEnum):
@@ -96,7 +120,7 @@ class MessageChecker:
                  "max_bad", "stuck_frames", "counts", "last_counter", "bad", "unhealthy",
                  "last_seen",
                  "last_used", "values", "signal_ok", "_decode", "_ranges", "_moving_idx",
-                 "_decode_check",
+                 "_decode_check", "_candidates", "resyncs", "_refused", "_refused_last",
                  "_last_raw", "_same")
 
     def __init__(self, layout: MessageLayout, codec: Codec, config: ChecksConfig,
@@ -117,6 +141,10 @@ class MessageChecker:
         self._decode_check = _compile_decode_check(self._decode, self._ranges)
         n = len(layout.signals)
         self.last_counter: int | None = None
+        self._candidates: dict[int, int] = {}  # last counter of a candidate -> its frames
+        self.resyncs = 0  # candidate sequences adopted
+        self._refused: dict[bytes, float] = {}  # payload refused off-sequence -> when
+        self._refused_last = -math.inf  # the newest time in _refused
         self.bad = 0
         self.unhealthy = False
         self.last_seen = float("-inf")
@@ -130,6 +158,8 @@ class MessageChecker:
         """Forget the timing and the counter (the stream's clock went back): the next frame is
         INITIAL. The bad-frame hysteresis is kept."""
         self.last_counter = None
+        self._candidates.clear()
+        self._refused.clear()  # the same frames may come again (the same log twice)
         self.last_seen = float("-inf")
         self.last_used = float("-inf")
 
@@ -172,15 +202,25 @@ class MessageChecker:
         counter = data[1] & 0x0F
         if counter >= COUNTER_MODULO:
             return self._reject(FrameStatus.WRONG_SEQUENCE, True)
+        if self._refused:  # a copy of a frame refused within the timeout: refused again
+            if t - self._refused_last > self.timeout:
+                self._refused.clear()  # all expired (the common case after an attack)
+            elif t - self._refused.get(bytes(data), -math.inf) <= self.timeout:
+                return self._refuse(data, t, FrameStatus.REPEATED)
         last = self.last_counter
-        self.last_counter = counter
         if last is None or lost:  # start, or silent longer than the timeout: start over
+            self.last_counter = counter
+            self._candidates.clear()
             return self._reject(FrameStatus.INITIAL, False)
         delta = (counter - last) % COUNTER_MODULO
-        if delta == 0:
-            return self._reject(FrameStatus.REPEATED, True)
-        if delta > self.max_delta:
-            return self._reject(FrameStatus.WRONG_SEQUENCE, True)
+        if delta == 0:  # not fresh; the accepted sequence stays as it is
+            return self._refuse(data, t, FrameStatus.REPEATED)
+        if delta > self.max_delta:  # off the sequence: rejected by itself, unless confirmed
+            if not self._confirms(counter):
+                return self._refuse(data, t, FrameStatus.WRONG_SEQUENCE)
+        elif self._candidates:
+            self._candidates.clear()  # the accepted sender is alive: no restart
+        self.last_counter = counter
         if self.bad:
             self.bad -= 1
             if self.unhealthy:
@@ -196,6 +236,41 @@ class MessageChecker:
             self._count_signals(values, ok)
         self.signal_ok = ok
         return FrameStatus.OK if delta == 1 else FrameStatus.OK_SOME_LOST
+
+    def _refuse(self, data, t: float, status: FrameStatus) -> FrameStatus:
+        """An off-sequence frame: rejected by itself (not a bad frame of the sender: it may be
+        another's), and its payload remembered for ``timeout``, so that a copy of it coming
+        again meanwhile is not taken where its counter happens to fit (a flood of one captured
+        frame). Only copies: a genuine frame equal to one refused 3 cycles before would need
+        the same counter and the same values (never within one counter wrap)."""
+        refused = self._refused
+        payload = bytes(data)
+        refused.pop(payload, None)
+        if len(refused) >= REFUSED_MEMORY:  # the oldest first (insertion order)
+            for old in [p for p, when in refused.items() if t - when > self.timeout] or \
+                    [next(iter(refused))]:
+                del refused[old]
+        refused[payload] = t
+        self._refused_last = t
+        return self._reject(status, False)
+
+    def _confirms(self, counter: int) -> bool:
+        """Book a frame off the accepted sequence into the candidate it continues (or a new
+        one); True when that candidate reached RESYNC_FRAMES: it becomes the accepted one."""
+        cands = self._candidates
+        n = 1
+        for c in cands:
+            if 1 <= (counter - c) % COUNTER_MODULO <= self.max_delta:
+                n = cands.pop(c) + 1
+                break
+        if n >= RESYNC_FRAMES:
+            cands.clear()
+            self.resyncs += 1
+            return True
+        if counter not in cands and len(cands) >= MAX_CANDIDATES:
+            del cands[next(iter(cands))]
+        cands[counter] = max(n, cands.get(counter, 0))  # the same counter again confirms nothing
+        return False
 
     def _stuck(self, values: tuple[float, ...], ok: tuple[bool, ...]) -> tuple[bool, ...]:
         """Stuck-at: ``stuck_frames`` identical values of a moving sensor."""
@@ -218,4 +293,4 @@ class MessageChecker:
                 self.counts["range" if not lo <= values[k] <= hi else "stuck"] += 1
 
 
-__all__ = ["FrameStatus", "MessageChecker", "FRAME_CAUSE", "MOVING_SIGNALS"]
+__all__ = ["FrameStatus", "MessageChecker", "FRAME_CAUSE", "MOVING_SIGNALS", "RESYNC_FRAMES"]

@@ -58,7 +58,7 @@ CONTRACT: tuple[MessageContract, ...] = (
     MessageContract("VDYN_RR", 0x203, 7, "out", _CORNER),
     MessageContract("VDYN_STATUS", 0x20F, 8, "out",
                     ("Mode", "CycleCounter", "ProcTime", "Missing", "Rejected", "ResetMask",
-                     "SpeedFallback", "Overrun")),
+                     "SpeedFallback", "Overrun", "ForeignOutput")),
 )
 BY_NAME: dict[str, MessageContract] = {m.name: m for m in CONTRACT}
 

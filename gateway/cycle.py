@@ -27,14 +27,33 @@ How a cycle is formed (docs/bus.md; times are frame timestamps, P = ``sample_tim
 Speed (20 ms) does not bind: the newest used value and its time are kept (:attr:`speed`).
 Time only moves forward: a frame stamped before the latest time seen is handled at that time.
 
-5. **Clock discontinuities.** A frame stamped more than ``max_gap`` away from the stream's time
-   (ahead or behind) is held, and time does not move while it is held. If the next frame is
-   within ``max_gap`` of it, the step is real (a pause in a log, logs joined, a clock step): a
-   step forward is a silence as in 4; a step back restarts the stream at the new time (cycle
-   grid, timeouts and counters start over, filters reset; counted as ``time_steps``). Otherwise
-   the held frame was a lone bad timestamp: it is dropped (cause ``timestamp``) and the stream
-   goes on as if it had not come -- one corrupt timestamp in a log costs one frame, not the
-   rest of the log.
+5. **A frame's timestamp is data, not a clock.** A stamp that is not a finite number below
+   :data:`MAX_STAMP` is rejected at once (cause ``timestamp``). A frame stamped more than
+   ``jump`` = ``sample_time + imu_grace`` away from the stream's time (ahead or behind; the
+   stream's time is that of the last accepted frame, or the caller's ``now``) is **held**, and
+   time does not move while frames are held. It is judged by the frames after it: a frame back
+   within ``jump`` of the stream's time shows it was a lone bad stamp -- the held frames are
+   dropped (cause ``timestamp``) and the stream goes on as if they had not come; a frame that
+   continues the held ones (not before the last by more than ``jump``, nor after it by more
+   than ``max_gap``) is held too, and :data:`CONFIRM_FRAMES` such frames confirm a real step (a
+   pause or an outage, logs joined, a device restart). Then the held frames are processed in
+   order: a step forward is a silence as in 4; a step back restarts the stream at the new time
+   (cycle grid, timeouts and counters start over, filters reset; counted as ``time_steps``).
+   Any other frame drops the held ones and is held itself. The first frame of a stream is
+   taken as it comes (a wild first stamp costs a restart). So a corrupt stamp (NaN, +1000 s,
+   -5 s) costs that frame only, and a step of a real clock is followed after three frames.
+   Holding is invisible in the output: the confirmed frames go through the same steps in the
+   same order, whatever the batching.
+6. **Only frames that pass their checks steer cycle formation.** A frame with a wrong format,
+   DLC or CRC (or off its message's counter sequence) is counted and marks its input in
+   ``Rejected``, but opens, closes and binds nothing, is no sign of life (rule 4) and does not
+   anchor the grid. Messages are keyed by (identifier, extended): a 29-bit frame whose number
+   is one of vdyn's 11-bit identifiers is another ECU's message, ignored and counted as
+   ``foreign`` (not a bad frame of vdyn's).
+7. **Bounded output.** The fill of rule 4 opens at most ``ceil(max_gap / sample_time) + 1``
+   cycles for one frame or one ``now``; a frame closes at most two more (the open cycle, its
+   own IMU cycle). With :attr:`Assembler.horizon` set (the live service: its monotonic clock),
+   cycles without IMU open only up to the horizon, never up to a frame's stamp.
 """
 
 from __future__ import annotations
@@ -59,6 +78,15 @@ OBSTACLE = 6
 INPUT_NAMES = (*(f"WHEEL_{c}" for c in CORNERS), "BODY_IMU", "VEHICLE_SPEED", "OBSTACLE")
 _USED = (FrameStatus.OK, FrameStatus.OK_SOME_LOST)
 _NO_CRC = (FrameStatus.WRONG_FORMAT, FrameStatus.WRONG_DLC, FrameStatus.WRONG_CRC)
+#: off the message's accepted counter sequence: maybe another sender's (checks.py, step 4)
+_OFF_SEQUENCE = (FrameStatus.REPEATED, FrameStatus.WRONG_SEQUENCE)
+#: checked, counted, flagged in Rejected; opens, closes and binds nothing (rule 6)
+_INERT = (*_NO_CRC, *_OFF_SEQUENCE)
+#: frames that must agree before a step of the stream's time is believed (rule 5)
+CONFIRM_FRAMES = 3
+#: the largest timestamp taken as a time, s (year 2286 on the Unix clock; beyond, the 4 ms grid
+#: is below the float resolution)
+MAX_STAMP = 1e10
 
 
 @dataclass(slots=True)
@@ -92,13 +120,16 @@ class Assembler:
             raise ConfigError(f'keys "checks.close_after" + "checks.bind_early" must not exceed '
                               f'"estimator.sample_time" ({sample_time})', "checks.close_after")
         self.counts: Counter = Counter()
-        self.checkers: dict[int, tuple[int, MessageChecker]] = {}
+        # keyed by (identifier, extended): a 29-bit frame is never an 11-bit message (rule 6)
+        self.checkers: dict[tuple[int, bool], tuple[int, MessageChecker]] = {}
         for i, name in enumerate(INPUT_NAMES):
             layout = codec.layout(name)
-            self.checkers[layout.frame_id] = (i, MessageChecker(layout, codec, checks,
-                                                                self.counts))
-        self.by_index = [self.checkers[codec.layout(n).frame_id][1] for n in INPUT_NAMES]
-        self.own_ids = {m.frame_id for m in codec.layouts} - set(self.checkers)
+            self.checkers[layout.frame_id, layout.is_extended] = (
+                i, MessageChecker(layout, codec, checks, self.counts))
+        self.by_index = [self.checkers[codec.layout(n).frame_id, codec.layout(n).is_extended][1]
+                         for n in INPUT_NAMES]
+        self.own_ids = {m.frame_id for m in codec.layouts} - {k[0] for k in self.checkers}
+        self.vdyn_ids = {m.frame_id for m in codec.layouts}  # numbers of vdyn's messages
         self.use_obstacle = use_obstacle
         self.clock = -math.inf
         self.last_frame = -math.inf
@@ -109,7 +140,9 @@ class Assembler:
         self.pending_seen = [-math.inf] * 7  # arrival of the newest pending frame, per input
         self.speed = (math.nan, -math.inf)  # (m/s, time) of the newest used speed
         self.gap_reset = False  # set when a silence longer than max_gap passed
-        self.held: can.Message | None = None  # a frame far off the stream's time (rule 5)
+        self.held: list[can.Message] = []  # frames far off the stream's time (rule 5)
+        self.jump = sample_time + checks.imu_grace  # beyond: a step, to be confirmed (rule 5)
+        self.horizon = math.inf  # cycles without IMU open up to here at most (rule 7)
         self._due = math.inf
         self.stats = Counter()
 
@@ -120,13 +153,16 @@ class Assembler:
         ``max_gap`` of silence, stop and flag ``gap_reset`` (live and replay agree: cycles are
         filled up to the end of the gap whatever the caller's call pattern)."""
         out: list[Cycle] = []
-        if t <= self.clock or self.held is not None:
-            return out  # (a held frame stops time until the next frame judges it)
-        self.clock = t
+        if self.held:
+            return out  # (held frames stop time until the frames after them judge them)
+        if t > self.clock and t <= MAX_STAMP:  # (NaN compares False: not a time)
+            self.clock = t
+        t = self.clock
         silent_until = self.last_frame + self.cfg.max_gap
-        if t < self._due and t <= silent_until:
+        opens = min(t, self.horizon, silent_until)  # cycles without IMU open up to here
+        if (t if self.open is not None else opens) < self._due and t <= silent_until:
             return out  # nothing falls due (the common case: checked per frame)
-        self._fill(min(t, silent_until), out)
+        self._fill(min(t, silent_until), opens, out)
         if t > silent_until and self.last_t is not None:
             if self.open is not None:
                 out.append(self._close())
@@ -144,7 +180,9 @@ class Assembler:
         else:
             self._due = math.inf
 
-    def _fill(self, t: float, out: list[Cycle]) -> None:
+    def _fill(self, t: float, opens: float, out: list[Cycle]) -> None:
+        """Close the open cycle past ``close_after`` at ``t``; open cycles without IMU up to
+        ``opens`` (at most max_gap / period of them: ``opens`` <= last sensor frame + max_gap)."""
         while True:
             cyc = self.open
             if cyc is not None:
@@ -154,37 +192,61 @@ class Assembler:
             if self.last_t is None:
                 return
             expected = self.last_t + self.period
-            if t < expected + self.cfg.imu_grace:
+            if opens < expected + self.cfg.imu_grace:
                 return
             self._open(expected, synthetic=True)
             if self._complete():
                 out.append(self._close())
 
     def flush(self) -> list[Cycle]:
-        """Close the open cycle now (end of a log): no cycle is opened without an IMU. A frame
-        still held (rule 5) has nothing after it to judge it by and is dropped."""
-        if self.held is not None:
-            self.held = None
-            self.counts["timestamp"] += 1
+        """Close the open cycle now (end of a log): no cycle is opened without an IMU. Frames
+        still held (rule 5) have too few after them to confirm a step: dropped."""
+        if self.held:
+            self.counts["timestamp"] += len(self.held)
+            self.held = []
         return [self._close()] if self.open is not None else []
 
     # --- frames -----------------------------------------------------------------------------
 
     def feed(self, msg: can.Message) -> list[Cycle]:
         """Check one frame and bind it; returns the cycles this closed (with ``advance``).
-        A frame far off the stream's time is held until the next one tells (rule 5)."""
-        held = self.held
-        if held is not None:
-            self.held = None
-            if abs(msg.timestamp - held.timestamp) <= self.cfg.max_gap:  # a real clock step
-                if held.timestamp < self.clock:
-                    self._restart()
-                return self._feed(held) + self.feed(msg)
-            self.counts["timestamp"] += 1  # a lone bad timestamp: dropped
-        if self.clock > -math.inf and abs(msg.timestamp - self.clock) > self.cfg.max_gap:
-            self.held = msg
+        A frame far off the stream's time is held until the frames after it tell (rule 5)."""
+        t = msg.timestamp
+        clock = self.clock
+        if not self.held and clock - self.jump <= t <= clock + self.jump:
+            return self._feed(msg)  # the common case (NaN compares False)
+        return self._judge(msg)
+
+    def _judge(self, msg: can.Message) -> list[Cycle]:
+        """Rule 5 for a frame off the stream's time or while frames are held."""
+        t = msg.timestamp
+        if not -MAX_STAMP <= t <= MAX_STAMP:  # NaN, inf, absurd: not a time (rule 5)
+            self.counts["timestamp"] += 1
             return []
-        return self._feed(msg)
+        held = self.held
+        clock = self.clock
+        near = clock == -math.inf or abs(t - clock) <= self.jump  # (the first frame is taken)
+        if held:
+            last = held[-1].timestamp
+            if not near and last - self.jump <= t <= last + self.cfg.max_gap:
+                held.append(msg)  # continues the held frames
+                return self._step() if len(held) >= CONFIRM_FRAMES else []
+            self.counts["timestamp"] += len(held)  # lone bad stamps: dropped
+            self.held = []
+        if near:
+            return self._feed(msg)
+        self.held = [msg]
+        return []
+
+    def _step(self) -> list[Cycle]:
+        """The held frames are confirmed: follow the step (back: start over), feed them."""
+        held, self.held = self.held, []
+        if held[0].timestamp < self.clock - self.jump:
+            self._restart()
+        out: list[Cycle] = []
+        for msg in held:
+            out += self._feed(msg)
+        return out
 
     def _restart(self) -> None:
         """Time went back (rule 5): start the stream over at the next frame's time."""
@@ -212,24 +274,31 @@ class Assembler:
         else:
             t = self.clock
             out = []
-        entry = self.checkers.get(msg.arbitration_id)
+        entry = self.checkers.get((msg.arbitration_id, msg.is_extended_id))
         if entry is None:  # moves time on, but is no sign of life of the sensors
-            self.stats["ignored" if msg.arbitration_id in self.own_ids else "unknown_id"] += 1
-            if msg.arbitration_id not in self.own_ids:
+            if msg.is_extended_id and msg.arbitration_id in self.vdyn_ids:
+                self.stats["foreign"] += 1  # another ECU's 29-bit message (rule 6)
+            elif msg.arbitration_id in self.own_ids:
+                self.stats["ignored"] += 1
+            else:
+                self.stats["unknown_id"] += 1
                 self.counts["unknown_id"] += 1
+            return out
+        i, checker = entry
+        status = checker.check(msg, t)
+        if status in _INERT:  # counted and flagged; opens, closes and binds nothing (rule 6)
+            if self.open is not None:
+                self.open.rejected |= 1 << i
+            else:
+                self.pending_rejected |= 1 << i
             return out
         self.last_frame = t
         if self.last_t is None and self.open is None:
             self.last_t = t - self.period  # anchor the grid: an IMU is expected at t
             self._update_due()
-        i, checker = entry
-        status = checker.check(msg, t)
         used = status in _USED
         if i == IMU:
-            if status not in _NO_CRC:
-                out.extend(self._imu(t, checker, used))
-            elif self.open is not None:
-                self.open.rejected |= 1 << IMU
+            out.extend(self._imu(t, checker, used))
             return out
         if i == SPEED:
             if used and checker.signal_ok[0]:
@@ -351,4 +420,5 @@ class Assembler:
         return cyc
 
 
-__all__ = ["Assembler", "Cycle", "INPUT_NAMES", "WHEEL", "IMU", "SPEED", "OBSTACLE"]
+__all__ = ["Assembler", "Cycle", "INPUT_NAMES", "WHEEL", "IMU", "SPEED", "OBSTACLE",
+           "CONFIRM_FRAMES", "MAX_STAMP"]

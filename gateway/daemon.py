@@ -6,6 +6,12 @@ with ``vdyn replay``), this module owns only time, I/O and health. Per cycle it 
 latency (last input frame received → output frames handed to the bus) and the jitter. A lost
 bus is logged once, reported INVALID and reopened with backoff, without a restart; WATCHDOG=1
 only while cycles complete; SIGTERM/SIGINT stop within one receive timeout, with a summary.
+
+Time: a frame's stamp is data, judged by the processor (cycle formation rule 5). The shell
+keeps ``offset`` = bus clock - monotonic clock from the frames the processor *accepted* (never a
+rejected or held stamp: NaN, +1000 s), and gives the processor ``now`` = monotonic + offset
+(``follow_now``): cycles closed without input follow the monotonic clock, not a frame's stamp,
+so a sender's wild clock cannot make it send a burst of cycles.
 """
 
 from __future__ import annotations
@@ -13,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import signal
 import sys
@@ -24,6 +31,7 @@ import can
 from vdyn.estimator.fmu import tempdirs
 from vdyn.gateway import rt
 from vdyn.gateway.busio import BUS_ERRORS, check_can, close_bus, open_bus
+from vdyn.gateway.foreign import EchoFilter
 from vdyn.gateway.notify import Notifier
 from vdyn.gateway.publisher import NullPublisher, Publisher, ZenohPublisher
 from vdyn.gateway.status import CornerStatus
@@ -42,7 +50,7 @@ class Gateway:
         self.config, self.gw = config, config.gateway
         if processor is None:
             from vdyn.gateway.processor import FrameProcessor
-            processor = FrameProcessor(config)
+            processor = FrameProcessor(config, follow_now=True)
         self.proc = processor
         self.pub = publisher or (ZenohPublisher(config.zenoh) if config.zenoh.enabled
                                  else NullPublisher())
@@ -50,6 +58,7 @@ class Gateway:
         self.stop_event = threading.Event()
         self.record = rt.LatencyRecord(config.estimator.sample_time)
         self.gc = rt.GcPolicy()
+        self.echo = EchoFilter()              # its own frames looped back are not foreign
         self.bus: can.BusABC | None = None
         self.outages: list[float] = []
         self.closed_by_time = self.lost_cycles = 0
@@ -104,7 +113,8 @@ class Gateway:
         self.pub.health({"status": (CornerStatus.OK if ok else CornerStatus.INVALID).name,
                          "bus": "up" if self.bus is not None else "lost",
                          "cycles": self.record.count, "uptime_s": round(now - self.started, 1),
-                         "reconnects": len(self.outages), "counters": dict(self.proc.stats)})
+                         "reconnects": len(self.outages), "counters": dict(self.proc.stats),
+                         "foreign_outputs": self.proc.stats["foreign_outputs"]})
 
     def watchdog(self, now: float) -> None:
         interval = self.notifier.watchdog_interval
@@ -144,13 +154,14 @@ class Gateway:
                 if t_in - t_frame >= self.config.checks.max_gap:
                     timeout = 0.05
                 msg = self.bus.recv(timeout)
+                if msg is not None and self.echo.own(msg):
+                    msg = None             # its own frame looped back (gateway.foreign)
                 now = time.monotonic()
-                if msg is not None:    # offset: the most conservative bus - monotonic
+                if msg is not None:
                     t_in = t_frame = now
-                    off = self.offset
-                    self.offset = msg.timestamp - now if off is None else \
-                        min(msg.timestamp - now, off + 1e-7)
-                    results = self.proc.process([msg], msg.timestamp, latency)
+                    results = self.proc.process([msg], self.bus_now(now, msg.timestamp),
+                                                latency)
+                    self.track_offset(now, msg.timestamp)
                 else:                  # time moves on: cycles closed without a new frame
                     t_in = now
                     results = ([] if self.offset is None else
@@ -159,6 +170,7 @@ class Gateway:
                 for result in results:
                     for frame in result.frames:
                         self.bus.send(frame)
+                        self.echo.sent(frame)
                     latency = self.record.add(t_in, time.monotonic())
                     self.pub.cycle(result, latency)
             except BUS_ERRORS as err:
@@ -172,6 +184,25 @@ class Gateway:
                 self.gc.idle(time.monotonic())
             self.watchdog(now)
             self.publish_health(now)
+
+    def bus_now(self, mono: float, stamp: float = math.inf) -> float:
+        """The monotonic clock on the bus clock, not after ``stamp`` (a frame received late is
+        not overtaken by the clock); -inf before the first accepted frame."""
+        if self.offset is None:
+            return -math.inf
+        return min(mono + self.offset, stamp)  # (min(x, nan) is x: a NaN stamp is no time)
+
+    def track_offset(self, mono: float, stamp: float) -> None:
+        """``offset`` = bus - monotonic, the most conservative over the frames the processor
+        accepted at their stamp (drifting up by 0.1 us a frame), re-anchored at once when the
+        accepted stream runs more than a period ahead of it (a clock step it confirmed, or a
+        latency spike over)."""
+        if self.proc.stream_time != stamp:  # rejected, held, or late: says nothing of the clock
+            return
+        off = stamp - mono
+        cur = self.offset
+        step = self.config.estimator.sample_time + self.config.checks.imu_grace
+        self.offset = off if cur is None or off > cur + step else min(off, cur + 1e-7)
 
     def summary(self) -> dict[str, Any]:
         return {"cycles": self.record.count, "latency_us": self.record.summary(),

@@ -1,10 +1,11 @@
-"""Reading and writing CAN logs for ``vdyn replay``: any format python-can reads, fast paths for
-the text formats, one clock for input and output.
+"""Reading CAN logs for ``vdyn replay`` (and, re-exported from :mod:`vdyn.gateway.logwriters`,
+writing them): any format python-can reads, fast paths for the text formats, one clock for
+input and output, no cut log read silently.
 
 Reading: :func:`read_log` yields :class:`can.Message` in file order. ``.log`` (candump -L),
 ``.asc`` and ``.blf`` have fast paths for their common frames (python-can's own code for the
-rest; the same messages as :class:`can.LogReader`, tested); every other suffix goes through
-:class:`can.LogReader` (``.csv .trc .mf4``...). The ASC and BLF fast readers subclass
+rest, CAN FD included; the same messages as :class:`can.LogReader`, tested); every other suffix
+goes through python-can's readers (``.csv .trc .mf4``...). The ASC and BLF fast readers subclass
 python-can's readers and use their internals (``_extract_header``,
 ``_process_classic_can_frame``, ``_parse_data``...), so pyproject pins the python-can minor
 version they are tested with; they stay because ``vdyn bench --only bus`` measures them, in
@@ -14,34 +15,38 @@ would go back to ``can.LogReader``). Times are as
 ``can.LogReader`` gives them: ASC relative to its start (python-can's default), BLF/CSV/LOG as
 stored.
 
-Writing: :func:`open_writer` picks the format from the suffix. ``.log`` and ``.asc`` have own
-writers: the ``.log`` one is byte-identical to python-can's and faster; the ``.asc`` one writes
-times as they are (python-can's ASCWriter shifts them to its first frame and stamps the
-wall-clock date, so a replay would neither be bit-identical nor on the input's clock); ``.blf``
-is python-can's with its start fixed for times that are not Unix times (:class:`BlfWriter`).
-Everything else uses :class:`can.Logger`. Reading the input and the output back with
-``can.LogReader`` gives the same clock.
+A cut log (a ``.blf`` cut anywhere, an ``.asc``/``.log``/``.csv`` cut mid-line, an ``.asc``
+whose trigger block is not closed) is read as far as it is whole and reported with a
+:class:`~vdyn.gateway.logfiles.Truncation` (file, why, byte offset, frames, last time): to a
+callback, or as :class:`~vdyn.errors.LogTruncatedError` after the last whole frame. python-can
+reads such files without a word (a cut last line of text is even parsed into a shorter frame);
+vdyn does not read a line without its end of line.
+
+Writing: :mod:`vdyn.gateway.logwriters` (``open_writer`` picks the format from the suffix).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Protocol
 
 import can
 from vdyn.gateway.codec import fast_message
+from vdyn.gateway.logfiles import Truncation, WholeLines, text_cut
+from vdyn.gateway.logwriters import (
+    WRITE_SUFFIXES,
+    AscWriter,
+    BlfWriter,
+    CandumpWriter,
+    Writer,
+    check_output,
+    open_writer,
+)
 
-from vdyn.errors import LogFormatError
+from vdyn.errors import LogFormatError, LogTruncatedError
 
 READ_SUFFIXES = (".asc", ".blf", ".csv", ".db", ".log", ".mf4", ".trc")
-WRITE_SUFFIXES = (".asc", ".blf", ".csv", ".db", ".log", ".mf4", ".trc", ".txt")
 _CAN_ERR_FLAG = 0x20000000
-
-
-class Writer(Protocol):
-    def on_message_received(self, msg: can.Message) -> None: ...
-    def stop(self) -> None: ...
 
 
 def _suffix(path: Path) -> str:
@@ -74,6 +79,8 @@ def _candump_line(line: str) -> can.Message | None:
 def _read_candump(path: Path) -> Iterator[can.Message]:
     with path.open("r", encoding="ascii", errors="strict") as f:
         for lineno, line in enumerate(f, 1):
+            if line[-1:] != "\n":
+                return  # the last line, cut (text_cut says where): not a frame to trust
             if not line.strip():
                 continue
             try:
@@ -103,10 +110,15 @@ class FastAscReader(can.ASCReader):
     own code. About 3x faster than ``can.ASCReader`` on vdyn's logs (``vdyn bench``), tested
     equal to it."""
 
+    #: whether a "Begin Triggerblock" is not closed by its "End TriggerBlock" (yet)
+    block_open = False
+
     def __iter__(self) -> Iterator[can.Message]:
         self._extract_header()
         fast = self._converted_base == 16
         for line in self.file:
+            if line[-1:] != "\n":
+                break  # the last line, cut (text_cut says where): not a frame to trust
             parts = line.split()
             if (fast and len(parts) >= 6 and parts[4] == "d" and parts[1].isdigit()
                     and parts[3] in ("Rx", "Tx")):
@@ -148,7 +160,11 @@ class FastAscReader(can.ASCReader):
         """One line as ``can.ASCReader.__iter__`` handles it."""
         from can.io.asc import ASC_MESSAGE_REGEX, ASC_TRIGGER_REGEX
 
+        if line[:16].lower() == "end triggerblock":
+            self.block_open = False
+            return None
         if trigger := ASC_TRIGGER_REGEX.match(line):
+            self.block_open = True
             self.start_time = (0.0 if self.relative_timestamp else
                                self._datetime_to_timestamp(trigger.group("datetime_string")))
             return None
@@ -173,10 +189,72 @@ class FastAscReader(can.ASCReader):
 
 class FastBlfReader(can.BLFReader):
     """python-can's BLFReader with a fast path for the classic CAN_MESSAGE/CAN_MESSAGE2 objects
-    in a container; any other object is handed to python-can's own parser. Timestamps are
-    bit-identical: ``n / 1e9`` is the correctly rounded ``n * 10**-9`` that python-can gets
-    through ``Decimal`` (tested equal to ``can.BLFReader``). About 2x faster than it
-    (``vdyn bench``)."""
+    in a container; any other object (CAN FD, error frames...) is handed to python-can's own
+    parser. Timestamps are bit-identical: ``n / 1e9`` is the correctly rounded ``n * 10**-9``
+    that python-can gets through ``Decimal`` (tested equal to ``can.BLFReader``). About 2x
+    faster than it (``vdyn bench``).
+
+    A cut file is read as far as it goes, as python-can reads it, but not silently: ``cut``
+    says why and up to which byte the file is whole (python-can stops without a word when the
+    last object or container is short, and does not look at the header's file size)."""
+
+    cut: tuple[str, int] | None = None
+
+    def __iter__(self) -> Iterator[can.Message]:
+        """python-can's loop over the file's objects, with the checks it leaves out."""
+        import zlib
+
+        from can.io import blf
+
+        head = blf.OBJ_HEADER_BASE_STRUCT
+        offset = self.file.tell()
+        while True:
+            data = self.file.read(head.size)
+            if not data:
+                break
+            if len(data) < head.size:
+                self.cut = (f"the object header at byte {offset} is cut", offset)
+                break
+            signature, _, _, obj_size, obj_type = head.unpack(data)
+            if signature != b"LOBJ":
+                raise blf.BLFParseError(f"no object at byte {offset}")
+            obj_data = self.file.read(obj_size - head.size)
+            if len(obj_data) < obj_size - head.size:
+                self.cut = (f"the object at byte {offset} is cut ({head.size + len(obj_data)} "
+                            f"of its {obj_size} bytes)", offset)
+            self.file.read(obj_size % 4)  # padding
+            if obj_type == blf.LOG_CONTAINER and len(obj_data) >= blf.LOG_CONTAINER_STRUCT.size:
+                method, _ = blf.LOG_CONTAINER_STRUCT.unpack_from(obj_data)
+                packed = obj_data[blf.LOG_CONTAINER_STRUCT.size:]
+                if method == blf.ZLIB_DEFLATE:
+                    zobj = zlib.decompressobj()
+                    packed = zobj.decompress(packed)
+                    if not zobj.eof and self.cut is None:
+                        self.cut = (f"the container at byte {offset} ends inside its "
+                                    f"compressed data", offset)
+                elif method != blf.NO_COMPRESSION:
+                    offset = self.file.tell()
+                    continue  # python-can warns and skips it too
+                yield from self._parse_container(packed)
+            if self.cut is not None:
+                break
+            offset = self.file.tell()
+        self._check_end(offset)
+        self.stop()
+
+    def _check_end(self, offset: int) -> None:
+        """The file's last object whole, and as long as its header says."""
+        from can.io import blf
+
+        if self.cut is None and self._tail.strip(b"\0"):
+            self.cut = (f"its last object is cut ({len(self._tail)} bytes of it at the end)",
+                        offset)
+        if self.cut is None and self.file_size > offset:
+            self.cut = (f"its header gives {self.file_size} bytes, the file has {offset}",
+                        offset)
+        if self.cut is None and self.file_size == blf.FILE_HEADER_SIZE < offset:
+            self.cut = ("its header was never completed (the logger did not close the file)",
+                        offset)
 
     def _parse_data(self, data: bytes) -> Iterator[can.Message]:
         from can.io import blf
@@ -214,16 +292,25 @@ class FastBlfReader(can.BLFReader):
                 pos += size
                 continue
             break
-        # the rest (other objects, padding) the general way, from here
+        # the rest (other objects, padding) the general way, from here; python-can ends it
+        # with struct.error where an object header is split between two containers: _pos
+        # must then be an index into ``data`` too, or the next container starts mid-object
         rest = data[pos:]
         base = pos
-        yield from super()._parse_data(rest)
-        self._pos += base
+        try:
+            yield from super()._parse_data(rest)
+        finally:
+            self._pos += base
 
 
-def read_log(path: str | Path) -> Iterator[can.Message]:
+def read_log(path: str | Path, on_truncated: Callable[[Truncation], None] | None = None
+             ) -> Iterator[can.Message]:
     """The frames of a CAN log, in file order; :class:`LogFormatError` (naming the file) when it
-    is missing, of an unknown kind, or not a CAN log python-can can read."""
+    is missing, of an unknown kind, or not a CAN log python-can can read.
+
+    A cut log (:mod:`vdyn.gateway.logfiles`: ``.blf``, and ``.asc``/``.log``/``.csv`` cut
+    mid-line) yields its whole frames, then either calls ``on_truncated`` with the
+    :class:`Truncation` or, without it, raises :class:`LogTruncatedError`: never silently."""
     path = Path(path)
     if not path.is_file():
         raise LogFormatError(f"{path}: no such log file")
@@ -231,24 +318,42 @@ def read_log(path: str | Path) -> Iterator[can.Message]:
     if suffix not in READ_SUFFIXES:
         raise LogFormatError(f"{path}: unknown log format \"{suffix}\" (python-can reads "
                              f"{', '.join(READ_SUFFIXES)})")
-    if suffix == ".log" and path.suffix.lower() == ".log":
-        return _checked(path, _read_candump(path))
-    fast = {".asc": FastAscReader, ".blf": FastBlfReader}.get(path.suffix.lower())
-    if fast is not None:
-        try:
-            return _checked(path, iter(fast(str(path))))
-        except Exception as err:
-            raise LogFormatError(f"{path}: not a CAN log python-can can read: {err}") from err
+    plain = path.suffix.lower()
+    if plain == ".log":
+        cut = text_cut(path)
+        return _checked(path, _read_candump(path), lambda: cut, on_truncated)
     try:
+        if plain == ".asc":
+            cut = text_cut(path)
+            asc = FastAscReader(str(path))
+            return _checked(path, iter(asc), lambda: cut or _open_block(asc, path),
+                            on_truncated)
+        if plain == ".blf":
+            blf = FastBlfReader(str(path))
+            return _checked(path, iter(blf), lambda: blf.cut, on_truncated)
+        if plain == ".csv":
+            lines = WholeLines(path)
+            return _checked(path, iter(can.CSVReader(lines)), lambda: lines.cut, on_truncated)
         reader = can.LogReader(str(path))
     except Exception as err:  # python-can raises many kinds for a bad file
         raise LogFormatError(f"{path}: not a CAN log python-can can read: {err}") from err
-    return _checked(path, iter(reader))
+    return _checked(path, iter(reader), lambda: None, on_truncated)
 
 
-def _checked(path: Path, frames: Iterator[can.Message]) -> Iterator[can.Message]:
-    """Wrap reader errors into LogFormatError; a file without a single frame is not a log."""
+def _open_block(asc: FastAscReader, path: Path) -> tuple[str, int] | None:
+    if not asc.block_open:
+        return None
+    size = path.stat().st_size
+    return "its trigger block has no \"End TriggerBlock\" (the logger did not finish it)", size
+
+
+def _checked(path: Path, frames: Iterator[can.Message],
+             cut: Callable[[], tuple[str, int] | None],
+             on_truncated: Callable[[Truncation], None] | None) -> Iterator[can.Message]:
+    """Wrap reader errors into LogFormatError; a file without a single frame is not a log; a
+    cut one (``cut()`` once the frames are read) is reported."""
     n = 0
+    msg = None
     try:
         for msg in frames:
             n += 1
@@ -260,117 +365,19 @@ def _checked(path: Path, frames: Iterator[can.Message]) -> Iterator[can.Message]
     except Exception as err:
         raise LogFormatError(f"{path}: not a CAN log python-can can read (after {n} frames): "
                              f"{type(err).__name__}: {err}") from err
+    where = cut()
+    truncation = None if where is None else Truncation(
+        str(path), where[0], where[1], path.stat().st_size, n,
+        None if msg is None else msg.timestamp)
     if n == 0:
-        raise LogFormatError(f"{path}: not a CAN log: no CAN frame in it")
+        raise LogFormatError(f"{path}: not a CAN log: no CAN frame in it"
+                             + ("" if where is None else f" ({where[0]})"))
+    if truncation is not None:
+        if on_truncated is None:
+            raise LogTruncatedError(truncation.message(), truncation)
+        on_truncated(truncation)
 
 
-# --- writing ----------------------------------------------------------------------------------
-
-class CandumpWriter:
-    """candump -L text, byte-identical to python-can's CanutilsLogWriter for data frames."""
-
-    def __init__(self, path: Path, channel: str = "vcan0") -> None:
-        self.file = path.open("w", encoding="ascii", newline="\n")
-        self.channel = channel
-        self.last = None
-        self._buf: list[str] = []
-
-    def on_message_received(self, msg: can.Message) -> None:
-        if self.last is None:
-            self.last = msg.timestamp or 0.0
-        t = msg.timestamp if msg.timestamp >= self.last else self.last
-        if (msg.is_error_frame or msg.is_remote_frame or msg.is_fd
-                or not isinstance(msg.channel, str | None)):
-            self._flush()
-            w = can.CanutilsLogWriter(self.file, channel=self.channel)
-            w.last_timestamp = self.last
-            w.on_message_received(msg)
-            return
-        channel = msg.channel if msg.channel is not None else self.channel
-        if channel.isdigit():
-            channel = f"can{channel}"
-        ident = f"{msg.arbitration_id:08X}" if msg.is_extended_id else f"{msg.arbitration_id:03X}"
-        self._buf.append(f"({t:f}) {channel} {ident}#{msg.data.hex().upper()}"
-                         f"{' R' if msg.is_rx else ' T'}\n")
-        if len(self._buf) >= 4096:
-            self._flush()
-
-    def _flush(self) -> None:
-        self.file.write("".join(self._buf))
-        self._buf.clear()
-
-    def stop(self) -> None:
-        self._flush()
-        self.file.close()
-
-
-class AscWriter:
-    """Vector ASC text with the frames' own times (``timestamps absolute``) and a fixed date, so
-    ``can.LogReader`` reads back the clock that was written and two runs are bit-identical."""
-
-    DATE = "Thu Jan 1 00:00:00.000 1970"
-
-    def __init__(self, path: Path) -> None:
-        self.file = path.open("w", encoding="ascii", newline="\n")
-        self.file.write(f"date {self.DATE}\nbase hex  timestamps absolute\n"
-                        f"internal events logged\n// version 9.0.0\n"
-                        f"Begin Triggerblock {self.DATE}\n{0.0: 9.6f} Start of measurement\n")
-        self._buf: list[str] = []
-
-    def on_message_received(self, msg: can.Message) -> None:
-        ch = (msg.channel + 1) if isinstance(msg.channel, int) else 1
-        if msg.is_error_frame:
-            line = f"{ch}  ErrorFrame"
-        else:
-            ident = f"{msg.arbitration_id:X}" + ("x" if msg.is_extended_id else "")
-            kind = (f"r {msg.dlc:x}" if msg.is_remote_frame
-                    else f"d {msg.dlc:x} {msg.data.hex(' ').upper()}")
-            line = f"{ch}  {ident:<15} {'Rx' if msg.is_rx else 'Tx':<4} {kind}"
-        self._buf.append(f"{msg.timestamp: 9.6f} {line}\n")
-        if len(self._buf) >= 4096:
-            self.file.write("".join(self._buf))
-            self._buf.clear()
-
-    def stop(self) -> None:
-        self.file.write("".join(self._buf))
-        self.file.write("End TriggerBlock\n")
-        self.file.close()
-
-
-class BlfWriter(can.BLFWriter):
-    """python-can's BLFWriter, on the frames' own clock also for times that are not Unix times
-    (logs starting near 0): python-can stores such a start as "no date" (read back as 0) but
-    takes the offsets from the first frame, so ``can.LogReader`` would shift every time by it."""
-
-    def _add_object(self, obj_type: int, data: bytes, timestamp: float | None = None) -> None:
-        if self.start_timestamp is None and timestamp is not None and timestamp < 631152000:
-            self.start_timestamp = 0.0  # what the reader assumes for a start without a date
-        super()._add_object(obj_type, data, timestamp)
-
-
-def open_writer(path: str | Path) -> Writer:
-    """A writer for the format of ``path``'s suffix; LogFormatError for an unknown one."""
-    path = Path(path)
-    suffix = path.suffix.lower()
-    if suffix not in WRITE_SUFFIXES:
-        raise LogFormatError(f"{path}: unknown output format \"{suffix}\" (use one of "
-                             f"{', '.join(WRITE_SUFFIXES)})")
-    if not path.parent.is_dir():
-        raise LogFormatError(f"{path}: the folder {path.parent} does not exist")
-    try:
-        if suffix == ".log":
-            return CandumpWriter(path)
-        if suffix == ".asc":
-            return AscWriter(path)
-        if suffix == ".blf":
-            return BlfWriter(str(path))
-        return can.Logger(str(path))
-    except OSError as err:
-        raise LogFormatError(f"{path}: cannot write: {err.strerror}") from err
-    except Exception as err:  # e.g. .mf4 without asammdf
-        raise LogFormatError(f"{path}: cannot write this format: {err}") from err
-
-
-__all__ = ["read_log", "open_writer", "CandumpWriter", "AscWriter", "FastAscReader",
-           "FastBlfReader", "BlfWriter", "READ_SUFFIXES",
-           "WRITE_SUFFIXES"]
+__all__ = ["read_log", "open_writer", "check_output", "CandumpWriter", "AscWriter",
+           "FastAscReader", "FastBlfReader", "BlfWriter", "Writer", "READ_SUFFIXES",
+           "WRITE_SUFFIXES", "Truncation"]

@@ -17,6 +17,15 @@ halves of the same object in two processes. The state they advance (:class:`Proc
 changed in place (copying a numba bank every 4 ms would cost more than the filters). Cycle
 formation is in :mod:`vdyn.gateway.cycle`, checks in :mod:`vdyn.gateway.checks`.
 
+**Time.** A frame's timestamp is data, not a clock (cycle formation rules 5-7): a stamp that is
+not finite, or far off the stream's time without following frames to confirm it, costs that
+frame (``rejected["timestamp"]``); a ``now`` that is not finite is ignored. **Bound:** one call
+returns at most ``(n + 1) * (ceil(max_gap / sample_time) + 3)`` results, n = the frames it
+feeds (``len(frames)``, plus up to ``CONFIRM_FRAMES - 1`` held by earlier calls and confirmed by
+this one): 251 + 2 per frame and per ``now`` at the defaults. In the live service
+(``follow_now``: cycles without IMU open only up to ``now``, the shell's monotonic clock on the
+bus clock, never up to a frame's stamp) a frame adds at most 2 to the cycles due by ``now``.
+
 Per closed cycle:
 
 1. body acceleration at each corner from the IMU: the z component of the paper's eq. 4
@@ -27,12 +36,14 @@ Per closed cycle:
    ``checks.fallback_speed`` (status bit SpeedFallback, corners DEGRADED);
 3. obstacle velocity xd_o from OBSTACLE when ``estimator.kind = "srukf_xo"`` (else 0);
 4. one step of the estimator bank (paper section 4, per corner);
-5. per-corner status: INVALID while the filter was reset and has not re-converged
-   (``out.converged``), or the corner's wheel frames timed out, or an output is not finite;
-   else DEGRADED while any input of the corner (its wheel signals, the IMU, the speed, the
-   obstacle when used) was missing or rejected in the last ``checks.recover_cycles`` cycles;
-   else OK;
-6. VDYN_FL..RR (clipped into the DBC range) and VDYN_STATUS, all stamped with the cycle time.
+5. per-corner status: INVALID while the filter has not (re-)converged by its own covariance
+   (``out.converged``), or the corner's wheel frames timed out, or an output is not finite or
+   beyond its DBC range (sent clipped); else DEGRADED while a measurement channel is excluded
+   by the fault monitor (``out.fault``) or any input of the corner (its wheel signals, the IMU,
+   the speed, the obstacle when used) was missing or rejected in the last
+   ``checks.recover_cycles`` cycles; else OK;
+6. VDYN_FL..RR (clipped into the DBC range) and VDYN_STATUS, all stamped with the cycle time;
+   the result's body_vel, wheel_vel, tire_force are the values these frames carry.
 """
 
 from __future__ import annotations
@@ -41,6 +52,7 @@ import math
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import can
 import numpy as np
@@ -49,6 +61,7 @@ from vdyn.estimator.lever_arm import RollPitchAcc, corner_accel, lever_arms
 from vdyn.estimator.model import PredictionModel
 from vdyn.gateway.codec import Codec, fast_message
 from vdyn.gateway.cycle import IMU, OBSTACLE, SPEED, WHEEL, Assembler, Cycle
+from vdyn.gateway.foreign import OUTPUT_IDS, ForeignOutputs
 from vdyn.gateway.status import CornerStatus, Mode
 
 from vdyn.config import Config
@@ -58,6 +71,8 @@ CORNER_MESSAGES = ("VDYN_FL", "VDYN_FR", "VDYN_RL", "VDYN_RR")
 
 
 _OK, _DEGRADED, _INVALID = (int(s) for s in CornerStatus)  # plain ints for the hot path
+#: the largest VDYN_STATUS.ProcTime, us (12 bits, dbc/vdyn.dbc)
+PROC_TIME_MAX = 4095
 
 
 @dataclass(slots=True)
@@ -93,6 +108,7 @@ class ProcessorState:
     prepared: int = 0  # cycles prepared (the same count in one process)
     last_problem: list[int] = field(default_factory=lambda: [-(10**9)] * 4)
     counters: Counter = field(default_factory=Counter)
+    foreign: ForeignOutputs | None = None  # VDYN_* frames vdyn did not send (gateway.foreign)
 
     @property
     def stats(self) -> dict:
@@ -106,13 +122,17 @@ class ProcessorState:
         out["superseded"] = a.stats.get("superseded", 0)
         out["ignored"] = a.stats.get("ignored", 0)
         out["time_steps"] = a.stats.get("time_steps", 0)
+        out["foreign"] = a.stats.get("foreign", 0)  # 29-bit frames on vdyn's numbers
+        out["proctime_saturated"] = self.counters.get("proctime_saturated", 0)
+        out["foreign_outputs"] = ForeignOutputs.by_message(a.stats)
         return out
 
 
 def new_state(config: Config, backend: str = "numba",
               models: Sequence[PredictionModel] | None = None,
-              codec: Codec | None = None) -> ProcessorState:
-    """The initial state for ``config`` (bank of ``config.estimator.kind``)."""
+              codec: Codec | None = None, report_foreign: bool = True) -> ProcessorState:
+    """The initial state for ``config`` (bank of ``config.estimator.kind``); ``report_foreign``:
+    VDYN_* input frames set VDYN_STATUS.ForeignOutput (live) or are only counted (replay)."""
     codec = codec or Codec()
     use_obstacle = config.estimator.kind == "srukf_xo"
     try:
@@ -126,7 +146,8 @@ def new_state(config: Config, backend: str = "numba",
         outs.append((layout.frame_id, codec.frame_packer(layout.frame_id)))
     lever_x, lever_y = lever_arms(config.geometry)
     rates = RollPitchAcc(config.estimator.sample_time, config.checks.rate_filter_tau)
-    return ProcessorState(config, codec, asm, bank, lever_x, lever_y, rates, outs[:4], outs[4])
+    return ProcessorState(config, codec, asm, bank, lever_x, lever_y, rates, outs[:4], outs[4],
+                          foreign=ForeignOutputs(asm.stats, report_foreign))
 
 
 # --- one cycle, the first half ---------------------------------------------------------------
@@ -185,6 +206,7 @@ def _obstacle(cyc: Cycle) -> tuple[list[float], bool]:
 
 
 _NO_OBSTACLE = [0.0] * 4
+_COMMON_INPUTS = 1 << IMU | 1 << SPEED  # inputs of every corner (bits of Cycle.rejected)
 
 
 @dataclass(slots=True)
@@ -206,6 +228,7 @@ class Prepared:
     fallback: bool
     rejected: int  # VDYN_STATUS.Rejected
     missing: int  # VDYN_STATUS.Missing
+    foreign: int = 0  # VDYN_STATUS.ForeignOutput
 
 
 def prepare_cycle(state: ProcessorState, cyc: Cycle) -> Prepared:
@@ -220,11 +243,13 @@ def prepare_cycle(state: ProcessorState, cyc: Cycle) -> Prepared:
     xd_o, obstacle_ok = _obstacle(cyc) if use_obstacle else (_NO_OBSTACLE, True)
     k = state.prepared
     state.prepared = k + 1
-    common_problem = not imu_ok or fallback or not obstacle_ok
+    rejected = cyc.rejected  # a frame of the input rejected (e.g. injected): DEGRADED too
+    common_problem = (not imu_ok or fallback or not obstacle_ok
+                      or rejected & (_COMMON_INPUTS | (use_obstacle << OBSTACLE)))
     last_problem = state.last_problem
     degraded = 0
     for c in WHEEL:
-        if common_problem or not wheel_ok[c]:
+        if common_problem or not wheel_ok[c] or rejected >> c & 1:
             last_problem[c] = k
         if k - last_problem[c] < checks.recover_cycles:
             degraded |= 1 << c
@@ -238,7 +263,8 @@ def prepare_cycle(state: ProcessorState, cyc: Cycle) -> Prepared:
     if cyc.timed_out >> SPEED & 1:
         missing |= 1 << SPEED
     return Prepared(cyc.t, cyc.synthetic, cyc.imu_silent, cyc.gap_reset, cyc.timed_out, y, valid,
-                    v, xd_o, degraded, fallback, (cyc.rejected | bad_signal) & 0x7F, missing)
+                    v, xd_o, degraded, fallback, (cyc.rejected | bad_signal) & 0x7F, missing,
+                    state.foreign.take())
 
 
 # --- one cycle, the second half -------------------------------------------------------------
@@ -253,14 +279,16 @@ def finish_cycle(state: ProcessorState, prep: Prepared, latency_us: float) -> Cy
     reset = out.reset.tolist()
     converged = out.converged.tolist()
     bv, wv, tf = out.body_vel.tolist(), out.wheel_vel.tolist(), out.tire_force.tolist()
+    fault = out.fault.any(axis=1).tolist()  # a channel excluded by the fault monitor
+    clipped = _clipped(state.codec, bv, wv, tf)  # beyond the DBC range: what CAN carries is wrong
     status = [_OK, _OK, _OK, _OK]
     timed_out = prep.timed_out
     degraded = prep.degraded
     for c in WHEEL:
-        if (reset[c] or not converged[c] or timed_out >> c & 1
+        if (reset[c] or not converged[c] or clipped[c] or timed_out >> c & 1
                 or not math.isfinite(bv[c] + wv[c] + tf[c])):
             status[c] = _INVALID
-        elif degraded >> c & 1:
+        elif degraded >> c & 1 or fault[c]:
             status[c] = _DEGRADED
     limp = prep.synthetic or prep.imu_silent
     mode = (Mode.LIMP if limp else Mode.STARTUP if not all(converged)
@@ -272,8 +300,37 @@ def finish_cycle(state: ProcessorState, prep: Prepared, latency_us: float) -> Cy
     counters["cycles_without_imu"] += prep.synthetic
     counters["frames_out"] += 5
     counters["resets"] += sum(reset)
-    return CycleResult(prep.t, frames, out.body_vel, out.wheel_vel, out.tire_force,
+    carried = _carried(state.codec, frames)  # the results are what VDYN_FL..RR carry
+    return CycleResult(prep.t, frames, carried[0], carried[1], carried[2],
                        np.array(status, dtype=np.int64), out.x, out.std, mode, prep.synthetic)
+
+
+@lru_cache(maxsize=8)
+def _ranges(codec: Codec) -> tuple[tuple[float, float], ...]:
+    """(lo, hi) of BodyVel, WheelVel, TireForce: what the output packer clips to."""
+    layout = codec.layout(CORNER_MESSAGES[0])
+    out = []
+    for name in ("BodyVel", "WheelVel", "TireForce"):
+        s = layout.signal(name)
+        out.append((max(s.minimum, s.raw_min * s.scale + s.offset),
+                    min(s.maximum, s.raw_max * s.scale + s.offset)))
+    return tuple(out)
+
+
+def _clipped(codec: Codec, bv: list, wv: list, tf: list) -> list[bool]:
+    """Per corner: an estimate outside its DBC range (sent clipped)."""
+    (b0, b1), (w0, w1), (f0, f1) = _ranges(codec)
+    return [not (b0 <= bv[c] <= b1 and w0 <= wv[c] <= w1 and f0 <= tf[c] <= f1)
+            for c in range(4)]
+
+
+def _carried(codec: Codec, frames: list[can.Message]) -> np.ndarray:
+    """(3, 4) BodyVel, WheelVel, TireForce as VDYN_FL..RR carry them (clipped, quantised)."""
+    out = np.empty((3, 4))
+    for c, msg in enumerate(frames[:4]):
+        _, bv, wv, tf = codec.decoder(msg.arbitration_id)(int.from_bytes(msg.data, "little"))
+        out[:, c] = bv, wv, tf
+    return out
 
 
 def _encode(state: ProcessorState, prep: Prepared, out: tuple, status: list[int], mode: Mode,
@@ -289,11 +346,17 @@ def _encode(state: ProcessorState, prep: Prepared, out: tuple, status: list[int]
         data = pack(status[c], bv[c], wv[c], tf[c], counter)  # DBC order: Status, Body,...
         frames.append(fast_message(t, frame_id, data))
     reset_mask = reset[0] | reset[1] << 1 | reset[2] << 2 | reset[3] << 3
-    proc = round(latency_us) if math.isfinite(latency_us) else 4095
+    # ProcTime saturates at PROC_TIME_MAX us: a saturated value is an overrun too (the true time
+    # is unknown), and counted
+    proc = round(latency_us) if math.isfinite(latency_us) else PROC_TIME_MAX + 1
+    saturated = proc > PROC_TIME_MAX
+    if saturated:
+        proc = PROC_TIME_MAX
+        state.counters["proctime_saturated"] += 1
+    overrun = saturated or latency_us > state.config.estimator.sample_time * 1e6
     frame_id, pack = state.out_status
     data = pack(int(mode), counter & 0xFFFF, proc, prep.missing, prep.rejected, reset_mask,
-                int(prep.fallback),
-                int(latency_us > state.config.estimator.sample_time * 1e6), counter)
+                int(prep.fallback), int(overrun), prep.foreign, counter)
     frames.append(fast_message(t, frame_id, data))
     return frames
 
@@ -311,13 +374,23 @@ class FrameProcessor:
     backend : "numba" (the compiled kernels) | "numpy" (the reference filters, same results)
     models : optional four prediction models (FMU), forwarded to the bank
     codec : the bus codec (default: the packaged DBC)
+    report_foreign : a VDYN_* frame in the input (another sender on vdyn's outputs) sets
+        VDYN_STATUS.ForeignOutput (the bus); False: only counted (``vdyn replay``: a log's
+        VDYN_* frames are the recording vdyn's), see :mod:`vdyn.gateway.foreign`
+    follow_now : the live service: cycles without IMU open only up to ``now`` (the shell's
+        monotonic clock), never up to a frame's stamp; False (replay, tests): time is the
+        frames' (module docstring, "Time")
     """
 
     def __init__(self, config: Config, backend: str = "numba",
                  models: Sequence[PredictionModel] | None = None,
-                 codec: Codec | None = None) -> None:
+                 codec: Codec | None = None, report_foreign: bool = True,
+                 follow_now: bool = False) -> None:
         self.config = config
-        self.state = new_state(config, backend, models, codec)
+        self.state = new_state(config, backend, models, codec, report_foreign)
+        self.follow_now = follow_now
+        if follow_now:
+            self.state.assembler.horizon = -math.inf  # until the shell's clock is known
 
     def warm_up(self) -> None:
         """Compile and dry-run the bank (state stays initial)."""
@@ -347,7 +420,11 @@ class FrameProcessor:
         asm = state.assembler
         out: list[Prepared] = []
         state.counters["frames_in"] += len(frames)
+        if self.follow_now and math.isfinite(now):
+            asm.horizon = now
         for msg in frames:
+            if msg.arbitration_id in OUTPUT_IDS:  # a second sender on vdyn's outputs
+                state.foreign.feed(msg)
             for cyc in asm.feed(msg):
                 out.append(prepare_cycle(state, cyc))
         for cyc in asm.advance(now):
@@ -367,6 +444,12 @@ class FrameProcessor:
     def stats(self) -> dict:
         """Counters: cycles, frames in/out, resets, rejections by cause, ignored frames."""
         return self.state.stats
+
+    @property
+    def stream_time(self) -> float:
+        """The stream's time: of the last accepted frame or ``now`` (-inf before any); never a
+        rejected or held frame's stamp."""
+        return self.state.assembler.clock
 
 
 __all__ = ["FrameProcessor", "CycleResult", "CornerStatus", "Mode", "ProcessorState", "Prepared",

@@ -9,7 +9,9 @@ Keys under ``key_prefix``:
 - ``<prefix>/status``: JSON health at least once a second: ``status`` (a CornerStatus name),
   ``bus`` (up/lost), ``cycles``, ``rate_hz``, ``latency_us`` {p50, p99, max} over the last
   seconds, ``counters`` (the frame processor's counters: rejections by cause, resets...),
-  ``published``, ``dropped``;
+  ``foreign_outputs`` ({message: frames} of VDYN_* frames this vdyn did not send: a second
+  sender on its outputs, :mod:`vdyn.gateway.foreign`; ``{}`` none), ``published``,
+  ``dropped``;
 - ``<prefix>/alive``: a liveliness token while the service runs.
 
 The shell only appends the cycle to a bounded deque (one atomic operation, no lock, no thread

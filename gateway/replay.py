@@ -10,6 +10,11 @@ BODY_IMU time on the input's clock; ``--all`` interleaves the input frames by ti
 and runs the first half (:meth:`FrameProcessor.prepare`: checks, cycles, inputs), this process
 the second (:meth:`FrameProcessor.finish`: bank, frames) and writes. The chunks and the
 processor code are those of one process, so the output is the same bytes.
+
+Nothing is lost (:mod:`vdyn.gateway.logfiles`): an OUTPUT that is the INPUT is refused, the
+output is written to a temporary file renamed at the end (an error, Ctrl-C or SIGTERM leaves
+none), a cut INPUT is replayed as far as it goes and reported (exit 1 unless
+``--allow-truncated``), a configuration the log disagrees with is one warning line.
 """
 
 from __future__ import annotations
@@ -20,15 +25,23 @@ import gc
 import math
 import multiprocessing
 import os
+import signal
 import sys
 import time
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TypeVar
 
 import can
-from vdyn.gateway.logio import open_writer, read_log
+from vdyn.gateway.logfiles import (
+    Truncation,
+    atomic_output,
+    config_mismatches,
+    refuse_same_file,
+    sigterm_as_exit,
+)
+from vdyn.gateway.logio import check_output, open_writer, read_log
 from vdyn.gateway.processor import FrameProcessor, Prepared
 
 from vdyn.config import Config, load_config
@@ -46,6 +59,8 @@ class ReplaySummary:
     log_span: float
     wall: float
     cpu: float = 0.0  # CPU time (s) of this process over the same span
+    truncation: Truncation | None = None  # where a cut input ended
+    warnings: list[str] = field(default_factory=list)  # configuration keys the log disagrees with
 
     def lines(self) -> list[str]:
         s = self.stats
@@ -56,7 +71,10 @@ class ReplaySummary:
                 f"rejected {s['rejected_total']}: {rej}",
                 f"filter resets {s['resets']} (+{s['gap_resets']} after silences), "
                 f"superseded {s['superseded']}, ignored {s['ignored']}, "
-                f"clock steps {s.get('time_steps', 0)}",
+                f"foreign 29-bit {s.get('foreign', 0)}, clock steps {s.get('time_steps', 0)}",
+                "foreign outputs (VDYN_* frames in the input): "
+                + (", ".join(f"{k} {v}" for k, v in s.get("foreign_outputs", {}).items())
+                   or "none"),
                 f"{self.log_span:.1f} s of log in {self.wall:.2f} s ({speed:.0f}x real time)"]
 
 
@@ -72,9 +90,11 @@ def _chunks(frames: Iterable[can.Message], size: int) -> Iterator[list[can.Messa
 
 
 def _feed(frames: Iterator[can.Message]) -> Iterator[tuple[list[can.Message], float]]:
-    """The log in chunks of ``CHUNK`` frames, each with the ``now`` it is processed to: the
-    newest frame time so far. Raises LogFormatError for an empty or non-CAN file before the
-    first chunk."""
+    """The log in chunks of ``CHUNK`` frames, each with the newest frame time so far (the log
+    span). A chunk is processed to ``now`` = its last frame's stamp: the frames move time
+    themselves, and a stamp the processor rejects or holds (cycle formation rule 5) moves
+    nothing, where the newest stamp so far could be a wild one. Raises LogFormatError for an
+    empty or non-CAN file before the first chunk."""
     first = next(frames)
     t_last = first.timestamp
     for chunk in _chunks(_prepend(first, frames), CHUNK):
@@ -98,23 +118,40 @@ def _no_cyclic_gc() -> Iterator[None]:
 
 def replay(input_path: str | Path, output_path: str | Path, config: Config,
            copy_input: bool = False, backend: str = "numba",
-           progress: Callable[[float, int], None] | None = None) -> ReplaySummary:
-    """Replay ``input_path`` through the processor into ``output_path`` (format by suffix)."""
+           progress: Callable[[float, int], None] | None = None,
+           warn: Callable[[str], None] | None = None) -> ReplaySummary:
+    """Replay ``input_path`` through the processor into ``output_path`` (format by suffix).
+
+    The output is never the input (LogFormatError) and appears only when the run has ended
+    (:func:`~vdyn.gateway.logfiles.atomic_output`); a cut input is replayed as far as it goes
+    (``summary.truncation``); ``warn`` gets one line per configuration key the log disagrees
+    with (:func:`config_mismatches`, also in ``summary.warnings``)."""
+    refuse_same_file(input_path, output_path)
+    check_output(output_path)
     with _no_cyclic_gc():
-        return _replay(input_path, output_path, config, copy_input, backend, progress)
+        return _replay(input_path, output_path, config, copy_input, backend, progress, warn)
 
 
 def _replay(input_path: str | Path, output_path: str | Path, config: Config,
-            copy_input: bool, backend: str,
-            progress: Callable[[float, int], None] | None) -> ReplaySummary:
-    feed = _feed(read_log(input_path))
+            copy_input: bool, backend: str, progress: Callable[[float, int], None] | None,
+            warn: Callable[[str], None] | None) -> ReplaySummary:
+    ends: list[Truncation] = []
+    feed = _feed(read_log(input_path, on_truncated=ends.append))
     head = next(feed)  # raises LogFormatError for an empty/non-CAN file before writing
-    proc = FrameProcessor(config, backend=backend)
+    warnings = config_mismatches(config, head[0], input_path)
+    for line in warnings:
+        if warn is not None:
+            warn(line)
+    proc = FrameProcessor(config, backend=backend, report_foreign=False)  # see gateway.foreign
     try:
         proc.warm_up()
-        return _replay_log(proc, head, feed, output_path, copy_input, progress)
+        with atomic_output(output_path) as tmp:
+            summary = _replay_log(proc, head, feed, tmp, copy_input, progress)
     finally:
         proc.close()
+    summary.truncation = ends[0] if ends else None
+    summary.warnings = warnings
+    return summary
 
 
 def _replay_log(proc: FrameProcessor, head: tuple[list[can.Message], float],
@@ -130,7 +167,7 @@ def _replay_log(proc: FrameProcessor, head: tuple[list[can.Message], float],
     pending: list[can.Message] = []  # input frames not yet written (--all)
     try:
         for chunk, t_last in _prepend(head, feed):
-            results = proc.process(chunk, t_last)
+            results = proc.process(chunk, chunk[-1].timestamp)  # (now: see _feed)
             if copy_input:
                 pending.extend(chunk)
                 pending = _write_merged(writer, pending, results)
@@ -157,22 +194,30 @@ BATCH = 512  # cycles per message between the two processes (at least, but for t
 def _prepare_log(input_path: str, config: Config, conn) -> None:
     """Child process: the log read in the chunks of :func:`replay` through the first half of a
     :class:`FrameProcessor` (:meth:`~FrameProcessor.prepare`); the prepared cycles sent in
-    order, then the input counters, or the error."""
+    order, then the input counters and where a cut log ended, or the error; the configuration
+    keys the log disagrees with first."""
     gc.disable()  # a short-lived process of short-lived objects (see _no_cyclic_gc)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # the parent's handler is for the parent
     proc = None
     try:
-        proc = FrameProcessor(config, backend="numpy")  # the bank is not stepped here
+        proc = FrameProcessor(config, backend="numpy",  # the bank is not stepped here
+                              report_foreign=False)     # the log's VDYN_*: gateway.foreign
         batch: list[Prepared] = []
         t_last = -math.inf
-        for chunk, t_last in _feed(read_log(input_path)):
-            batch.extend(proc.prepare(chunk, t_last))
+        ends: list[Truncation] = []
+        for k, (chunk, t_last) in enumerate(_feed(read_log(input_path,
+                                                          on_truncated=ends.append))):
+            if k == 0:  # what replay() checks on its first chunk
+                conn.send(("warnings", config_mismatches(config, chunk, input_path), None))
+            batch.extend(proc.prepare(chunk, chunk[-1].timestamp))  # (now: see _feed)
             if len(batch) >= BATCH:
                 conn.send(("cycles", batch, t_last))
                 batch = []
         batch.extend(proc.prepare_flush())
         conn.send(("cycles", batch, t_last))
         asm = proc.state.assembler
-        conn.send(("end", (proc.state.counters["frames_in"], asm.counts, asm.stats), None))
+        conn.send(("end", (proc.state.counters["frames_in"], asm.counts, asm.stats,
+                           ends[0] if ends else None), None))
     except (KeyboardInterrupt, BrokenPipeError):
         pass  # the parent stops too (Ctrl-C reaches the whole process group) or has stopped
     except VdynError as err:
@@ -188,17 +233,21 @@ def _prepare_log(input_path: str, config: Config, conn) -> None:
 
 def replay_parallel(input_path: str | Path, output_path: str | Path, config: Config,
                     backend: str = "numba",
-                    progress: Callable[[float, int], None] | None = None) -> ReplaySummary:
+                    progress: Callable[[float, int], None] | None = None,
+                    warn: Callable[[str], None] | None = None) -> ReplaySummary:
     """:func:`replay` on two cores (without ``--all``): the same processor code over the same
     chunks, split at :meth:`FrameProcessor.prepare` / :meth:`~FrameProcessor.finish`, so the
-    output is bit-identical to the one-process run (tested)."""
-    with _no_cyclic_gc():
-        return _replay_parallel(input_path, output_path, config, backend, progress)
+    output is bit-identical to the one-process run (tested); the same output safety, cut-log
+    report and warnings."""
+    refuse_same_file(input_path, output_path)
+    check_output(output_path)
+    with _no_cyclic_gc(), atomic_output(output_path) as tmp:
+        return _replay_parallel(input_path, tmp, config, backend, progress, warn)
 
 
 def _replay_parallel(input_path: str | Path, output_path: str | Path, config: Config,
-                     backend: str,
-                     progress: Callable[[float, int], None] | None) -> ReplaySummary:
+                     backend: str, progress: Callable[[float, int], None] | None,
+                     warn: Callable[[str], None] | None) -> ReplaySummary:
     ctx = multiprocessing.get_context("fork")
     recv, send = ctx.Pipe(duplex=False)
     child = ctx.Process(target=_prepare_log, args=(str(input_path), config, send), daemon=True)
@@ -208,7 +257,7 @@ def _replay_parallel(input_path: str | Path, output_path: str | Path, config: Co
     try:
         proc = FrameProcessor(config, backend=backend)
         proc.warm_up()
-        return _finish_log(proc, recv, str(input_path), output_path, progress)
+        return _finish_log(proc, recv, str(input_path), output_path, progress, warn)
     except BaseException:
         child.terminate()  # it may be blocked on a full pipe: do not wait for it
         raise
@@ -222,7 +271,8 @@ def _replay_parallel(input_path: str | Path, output_path: str | Path, config: Co
 
 
 def _finish_log(proc: FrameProcessor, recv, input_path: str, output_path: str | Path,
-                progress: Callable[[float, int], None] | None) -> ReplaySummary:
+                progress: Callable[[float, int], None] | None,
+                warn: Callable[[str], None] | None) -> ReplaySummary:
     """The parent's loop: the child's prepared cycles through ``proc.finish`` into the writer,
     opened with the first cycles (a log the child cannot read leaves no output)."""
     wall0 = time.perf_counter()
@@ -230,6 +280,7 @@ def _finish_log(proc: FrameProcessor, recv, input_path: str, output_path: str | 
     t_first = None
     t_last = 0.0
     writer = None
+    warnings: list[str] = []
     try:
         while True:
             try:
@@ -240,6 +291,11 @@ def _finish_log(proc: FrameProcessor, recv, input_path: str, output_path: str | 
                 raise payload
             if kind == "end":
                 break
+            if kind == "warnings":
+                warnings += payload
+                for line in payload if warn is not None else ():
+                    warn(line)
+                continue
             if writer is None:
                 writer = open_writer(output_path)
             if t_first is None and payload:
@@ -253,10 +309,10 @@ def _finish_log(proc: FrameProcessor, recv, input_path: str, output_path: str | 
     finally:
         if writer is not None:
             writer.stop()
-    _merge_input_counters(proc, *payload)
+    _merge_input_counters(proc, *payload[:3])
     span = t_last - (t_first if t_first is not None else t_last)
     return ReplaySummary(proc.stats, span, time.perf_counter() - wall0,
-                         time.process_time() - cpu0)
+                         time.process_time() - cpu0, payload[3], warnings)
 
 
 def _merge_input_counters(proc: FrameProcessor, frames_in: int, counts, stats) -> None:
@@ -313,19 +369,34 @@ def default_jobs() -> int:
     return 2 if (os.cpu_count() or 1) >= 2 else 1
 
 
+def _warn(line: str) -> None:
+    print(f"vdyn replay: warning: {line}", file=sys.stderr, flush=True)
+
+
 def run(args: argparse.Namespace) -> int:
+    """Exit 0; 2 for a bad input, output or configuration (nothing written); 1 for a cut input
+    replayed as far as it goes (0 with ``--allow-truncated``); 130/143 on Ctrl-C/SIGTERM."""
     config = load_config(args.config)
     jobs = args.jobs if args.jobs else default_jobs()
-    if jobs >= 2 and not args.all:
-        summary = replay_parallel(args.input, args.output, config, backend=args.backend,
-                                  progress=_progress_printer())
-    else:
-        summary = replay(args.input, args.output, config, copy_input=args.all,
-                         backend=args.backend, progress=_progress_printer())
+    with sigterm_as_exit():
+        if jobs >= 2 and not args.all:
+            summary = replay_parallel(args.input, args.output, config, backend=args.backend,
+                                      progress=_progress_printer(), warn=_warn)
+        else:
+            summary = replay(args.input, args.output, config, copy_input=args.all,
+                             backend=args.backend, progress=_progress_printer(), warn=_warn)
     print(f"vdyn replay: {args.input} -> {args.output}")
     for line in summary.lines():
         print(f"  {line}")
-    return 0
+    cut = summary.truncation
+    if cut is None:
+        return 0
+    if args.allow_truncated:
+        _warn(f"{cut.message()}; replayed as far as it goes (--allow-truncated)")
+        return 0
+    print(f"vdyn replay: error: {cut.message()}; replayed as far as it goes into "
+          f"{args.output}, exit 1 (--allow-truncated accepts a cut log)", file=sys.stderr)
+    return 1
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -335,6 +406,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="log of the frames vdyn sends; format from the suffix")
     p.add_argument("--config", default=None, help="TOML configuration (default: built-in)")
     p.add_argument("--all", action="store_true", help="also copy the input frames")
+    p.add_argument("--allow-truncated", action="store_true",
+                   help="a cut input (replayed as far as it goes, and said so) exits 0, not 1")
     p.add_argument("--backend", choices=("numba", "numpy"), default="numba",
                    help="estimator bank: numba (compiled kernels, default) or numpy (the "
                         "reference filters, same results)")

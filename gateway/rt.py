@@ -3,8 +3,9 @@ here for the shell and the lab), CPU affinity, SCHED_FIFO, mlockall,
 garbage collection off the hot path, and the per-cycle latency record.
 
 Every option is applied *when permitted* and reported; none is fatal. On the car the systemd
-unit grants them (``CPUSchedulingPolicy=fifo``, ``CPUAffinity=``, ``LimitMEMLOCK=``); in the lab
-an unprivileged user simply gets normal scheduling.
+unit permits them (``LimitRTPRIO=``/``CAP_SYS_NICE`` for ``[gateway] priority``, which raises the
+calling thread -- the CAN loop -- only; ``CPUAffinity=``, ``LimitMEMLOCK=``); in the lab an
+unprivileged user simply gets normal scheduling.
 """
 
 from __future__ import annotations

@@ -1,7 +1,8 @@
 """A small synthetic sensor stream for the bus tests and ``vdyn bench`` (not the simulated world).
 
-Four quarter cars (:mod:`vdyn.estimator.quarter_car`, RK4 at the sample time) driven by a smooth
-random road (a sum of sines, seeded); the rear wheels see the front road ``wheelbase / v`` later
+Four quarter cars (:mod:`vdyn.estimator.quarter_car`, RK4 at the sample time) driven by a random
+road (:func:`vdyn.estimator.stimulus.road_velocity`, the project's one random-road generator,
+seeded); the rear wheels see the front road ``wheelbase / v`` later
 and left equals right, so the corner motions are those of a rigid body in heave and pitch and
 the IMU signals are consistent with them (docs/design.md §3)::
 
@@ -20,6 +21,7 @@ import numpy as np
 from vdyn.estimator import quarter_car as qc
 from vdyn.estimator.model import NativeModel, rk4
 from vdyn.estimator.params import Geometry, VehicleParams
+from vdyn.estimator.stimulus import road_velocity
 from vdyn.gateway.codec import Codec
 
 WHEELS = ("WHEEL_FL", "WHEEL_FR", "WHEEL_RL", "WHEEL_RR")
@@ -37,20 +39,6 @@ class SyntheticRun:
     speed: float
 
 
-def _road(seed: int, duration: float, amplitude: float):
-    rng = np.random.default_rng(seed)
-    freq = rng.uniform(0.5, 12.0, 12)  # Hz, body and wheel modes
-    amp = amplitude * rng.uniform(0.2, 1.0, 12) / np.sqrt(freq)
-    phase = rng.uniform(0, 2 * np.pi, 12)
-    w = 2 * np.pi * freq
-
-    def road_velocity(t: np.ndarray) -> np.ndarray:
-        t = np.asarray(t)[..., None]
-        return np.sum(amp * w * np.cos(w * t + phase), axis=-1) * np.clip(t[..., 0] / 0.5, 0, 1)
-
-    return road_velocity
-
-
 def generate(duration: float = 2.0, seed: int = 0, speed: float = 20.0,
              params: VehicleParams | None = None, geometry: Geometry | None = None,
              codec: Codec | None = None, noise: float = 1.0, amplitude: float = 0.01,
@@ -64,7 +52,7 @@ def generate(duration: float = 2.0, seed: int = 0, speed: float = 20.0,
     rng = np.random.default_rng(seed + 1)
     n = int(round(duration / period))
     t = t0 + period * np.arange(n)
-    road = _road(seed, duration, amplitude)
+    road = road_velocity(np.random.default_rng(seed), duration, amplitude)
     delay = g.wheelbase / speed
     x_f = g.cog_to_front_axle
     x_r = x_f - g.wheelbase

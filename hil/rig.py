@@ -1,6 +1,7 @@
 """``vdyn rig SCENARIO --config FILE``: the simulated vehicle on a live bus, in real time.
 
-The scenario is simulated first (``vdyn.hil.simulate``), then replayed on the bus of ``[can]``
+The scenario is simulated first (``vdyn.hil.simulate``, with the faults of ``--fault``: the same
+spec and meaning as ``vdyn simulate --fault``), then replayed on the bus of ``[can]``
 (``remote`` over ``vdyn broker``, ``socketcan``/``vcan0``, ...): the frames of cycle k go out at
 the absolute deadline ``t0 + k * 4 ms`` (``time.sleep`` to a monotonic deadline, never a relative
 sleep, so there is no drift), stamped with the wall clock ``base + t`` (their simulated offsets
@@ -43,12 +44,14 @@ from typing import Any
 import can
 import numpy as np
 from vdyn.estimator.params import CORNERS
+from vdyn.gateway.busio import BUS_ERRORS, close_bus, open_bus
 from vdyn.gateway.codec import Codec
 from vdyn.gateway.status import CornerStatus
 from vdyn.hil.metrics import r2
+from vdyn.hil.sensors import Fault, add_fault_option, parse_faults
 
 from vdyn.config import load_config
-from vdyn.errors import HilError
+from vdyn.errors import ConfigError, HilError
 from vdyn.extras import require
 
 SIGNALS = ("body_vel", "wheel_vel", "tire_force")
@@ -168,23 +171,39 @@ def play(bus: can.BusABC, cycles: Sequence[Sequence[can.Message]], dt: float,
     return base, late, sent
 
 
+def open_rig_bus(can_table: dict[str, Any]) -> can.BusABC:
+    """The bus of ``[can]``; one that cannot open is a HilError naming the interface, the
+    channel and the cause (``vdyn rig`` ends with that line and exit code 2)."""
+    try:
+        return open_bus(can_table)
+    except ConfigError:
+        raise
+    except BUS_ERRORS as err:
+        raise HilError(f'cannot open the bus (interface "{can_table.get("interface")}", '
+                       f'channel "{can_table.get("channel")}"): {err}') from None
+
+
 def run_rig(scenario: str, config_path: str | None, duration: float, seed: int | None,
-            skip: float, priority: int = 0) -> dict[str, Any]:
-    """Simulate ``scenario``, drive it on the bus of the config, score the answers;
-    ``priority``: SCHED_FIFO for the real-time part when permitted."""
+            skip: float, priority: int = 0, faults: Sequence[Fault] = ()) -> dict[str, Any]:
+    """Simulate ``scenario`` (with ``faults``, as ``vdyn simulate --fault``), drive it on the
+    bus of the config, score the answers; ``priority``: SCHED_FIFO for the real-time part
+    when permitted."""
     config = load_config(config_path)
     if config.can.get("interface") == "remote":           # vdyn broker's bus: the "lab" extra
         require("can_remote", "vdyn rig")
     from vdyn.hil.simulate import simulate
-    sim = simulate(scenario, duration, config, seed)
-    bus = can.Bus(**dict(config.can))
+    sim = simulate(scenario, duration, config, seed, faults=faults)
+    bus = open_rig_bus(dict(config.can))
     if priority:
         from vdyn.gateway.rt import apply_realtime
         apply_realtime(priority=priority)          # the receiver thread inherits it
     try:
         return {"scenario": scenario, **drive(bus, sim, config.estimator.sample_time, skip)}
+    except (can.CanError, OSError) as err:
+        raise HilError(f'bus lost during the run (interface "{config.can.get("interface")}", '
+                       f'channel "{config.can.get("channel")}"): {err}') from None
     finally:
-        bus.shutdown()
+        close_bus(bus, lost=False)
 
 
 def drive(bus: can.BusABC, sim: Any, dt: float, skip: float,
@@ -277,8 +296,9 @@ def print_report(res: dict[str, Any], out: Any = sys.stdout) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    faults = parse_faults(args.fault)              # refused before anything is simulated
     res = run_rig(args.scenario, args.config, args.duration, args.seed, args.skip,
-                  args.priority)
+                  args.priority, faults)
     if args.json:
         print(json.dumps(res), flush=True)
     else:
@@ -297,5 +317,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--priority", type=int, default=0, metavar="N",
                    help="SCHED_FIFO priority 1..99 for the real-time part, when permitted "
                         "(default 0: normal scheduling)")
+    add_fault_option(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)

@@ -11,8 +11,9 @@ ISO 8608 (displacement PSD, one-sided, n in cycles/m)::
     G_d(n) = G_d(n0) (n / n0)^-2,   n0 = 0.1 cycles/m
 
 with the class values G_d(n0) = 16e-6 (A), 64e-6 (B), 256e-6 (C), 1024e-6 (D), 4096e-6 (E) m^3.
-The profile is a sum of sinusoids with random phases (FFT synthesis) between ``N_MIN`` and
-``N_MAX`` cycles/m. The right track shares the left track's long waves (coherence
+The profile is a sum of sinusoids with random phases (FFT synthesis, the project's one
+random-road generator, :mod:`vdyn.estimator.stimulus`) between ``N_MIN`` and ``N_MAX``
+cycles/m. The right track shares the left track's long waves (coherence
 ``1 / (1 + (n track / 0.5)^2)``), so the car heaves more than it rolls, as on real roads.
 
 Paper eq. 7 road: Phi_h(omega) = alpha v / (beta^2 v^2 + omega^2), i.e. in space the one-sided
@@ -27,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from vdyn.estimator.stimulus import grid_size, random_spectrum, spectrum_profile
 
 from vdyn.errors import HilError
 
@@ -86,22 +88,7 @@ class Track:
 
 
 def _grid(s_min: float, s_max: float, dx: float) -> tuple[float, int]:
-    n = int(math.ceil((s_max - s_min) / dx)) + 1
-    return s_min, 1 << max(10, (n - 1).bit_length())
-
-
-def random_spectrum(psd: Array, rng: np.random.Generator, size: int, dx: float) -> Array:
-    """rfft coefficients of a random-phase sum of sinusoids with the one-sided PSD values
-    ``psd`` (m^3) at the FFT wavenumbers: amplitude A_k = sqrt(2 G(n_k) dn)."""
-    dn = 1.0 / (size * dx)
-    amp = np.sqrt(2.0 * psd * dn)
-    phase = rng.uniform(0.0, 2.0 * math.pi, amp.shape)
-    return 0.5 * size * amp * np.exp(1j * phase)
-
-
-def _profile(spec: Array, n_k: Array, size: int) -> tuple[Array, Array]:
-    """Height and its exact (spectral) slope from rfft coefficients."""
-    return (np.fft.irfft(spec, n=size), np.fft.irfft(spec * (2j * math.pi * n_k), n=size))
+    return s_min, grid_size(s_max - s_min, dx)
 
 
 def random_tracks(s_min: float, s_max: float, rng: np.random.Generator, *,
@@ -123,7 +110,7 @@ def random_tracks(s_min: float, s_max: float, rng: np.random.Generator, *,
     common, own_l, own_r = (random_spectrum(g, rng, size, dx) for _ in range(3))
     tracks = []
     for own in (own_l, own_r):
-        h, d = _profile(np.sqrt(coh) * common + np.sqrt(1.0 - coh) * own, n_k, size)
+        h, d = spectrum_profile(np.sqrt(coh) * common + np.sqrt(1.0 - coh) * own, n_k, size)
         tracks.append(Track(s0, dx, h, d))
     return tracks[0], tracks[1]
 

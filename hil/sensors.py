@@ -16,7 +16,10 @@ A fault (:class:`Fault`) changes frames within [t0, t1): ``drop`` (not sent), ``
 signal holds its value from t0), ``burst`` (extra noise of std ``value`` on a signal), ``crc``
 (CRC byte corrupted, with probability ``value``, default 1), ``repeat`` (counter not advanced),
 ``jump`` (counter skips ``value`` steps), ``late`` (frame delayed by ``value`` s). The target is a
-message name, ``NAME.Signal``, a corner (``FL`` = WHEEL_FL) or ``*`` (every message).
+message name, ``NAME.Signal`` (``stuck`` and ``burst`` only), a corner (``FL`` = WHEEL_FL) or
+``*`` (every message). A spec that would change nothing -- an unknown kind, target or signal, a
+``burst`` or ``late`` without a VALUE -- is refused, naming the spec and what is known
+(``vdyn simulate --fault`` and ``vdyn rig --fault`` share :func:`parse_faults`).
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 from vdyn.estimator.lever_arm import RollPitchAcc, corner_accel, lever_arms
 from vdyn.estimator.params import CORNERS, Geometry
+from vdyn.gateway.contract import CONTRACT
 from vdyn.hil.plant import PlantRun
 
 from vdyn.config import ChecksConfig, SensorConfig
@@ -89,6 +93,43 @@ def measure(run: PlantRun, geometry: Geometry, speed: float, sensors: SensorConf
 
 # --- faults -----------------------------------------------------------------------------------
 
+SENT = {m.name: m.signals for m in CONTRACT if m.direction == "in"}  # what the sensors send
+VALUE_KINDS = ("stuck", "burst")  # the kinds that act on signals; the others on whole frames
+#: VALUE of a kind that needs one (a burst of std 0 or a delay of 0 s would change nothing)
+VALUE_RANGES = {"crc": (lambda v: 0 < v <= 1, "a probability in (0, 1]"),
+                "burst": (lambda v: v > 0, "a noise std > 0"),
+                "late": (lambda v: v > 0, "a delay > 0 s"),
+                "jump": (lambda v: v == int(v) and 0 <= v <= 13,
+                         "a whole number of skipped steps 1..13 (0 or none: 2)")}
+
+
+def fault_targets() -> list[str]:
+    """Every target a fault may name: ``*``, the corners, the messages the simulated sensors
+    send and their signals (``NAME.Signal``)."""
+    return (["*", *CORNERS, *SENT]
+            + [f"{name}.{sig}" for name, sigs in SENT.items() for sig in sigs])
+
+
+def _check_target(spec: str, kind: str, target: str) -> None:
+    """Refuse a target no sensor sends (it would be silently ignored), naming the known ones."""
+    base, _, sig = target.partition(".")
+    name = f"WHEEL_{base}" if base in CORNERS else base
+    if name != "*" and name not in SENT:
+        raise HilError(f'fault "{spec}": unknown target "{target}" (known: *, '
+                       f'{", ".join(CORNERS)}, {", ".join(SENT)}, or NAME.Signal)')
+    if not sig:
+        return
+    if name == "*":
+        raise HilError(f'fault "{spec}": name the message of the signal "{sig}" '
+                       f'(NAME.Signal, e.g. BODY_IMU.AccelZ), not "*"')
+    if kind not in VALUE_KINDS:
+        raise HilError(f'fault "{spec}": a {kind} fault acts on whole frames: give a message '
+                       f'or a corner, not the signal "{target}"')
+    if sig not in SENT[name]:
+        raise HilError(f'fault "{spec}": {name} has no signal "{sig}" '
+                       f'(known: {", ".join(SENT[name])})')
+
+
 @dataclass(frozen=True)
 class Fault:
     """One injected fault (see the module docstring); ``value`` depends on the kind."""
@@ -100,10 +141,18 @@ class Fault:
     value: float = 0.0
 
     def __post_init__(self) -> None:
+        spec = (f"{self.kind}:{self.target}:{self.t0:g}:{self.t1:g}"
+                + (f":{self.value:g}" if self.value else ""))
         if self.kind not in FAULT_KINDS:
-            raise HilError(f'unknown fault "{self.kind}" (known: {", ".join(FAULT_KINDS)})')
-        if not self.t1 > self.t0:
-            raise HilError(f'fault "{self.kind}:{self.target}": t1 must be after t0')
+            raise HilError(f'fault "{spec}": unknown kind "{self.kind}" '
+                           f'(known: {", ".join(FAULT_KINDS)})')
+        _check_target(spec, self.kind, self.target)
+        if not (math.isfinite(self.t0) and self.t1 > self.t0):
+            raise HilError(f'fault "{spec}": T0 must be a finite time and T1 after it')
+        need = VALUE_RANGES.get(self.kind)
+        if not math.isfinite(self.value) or (need is not None and not need[0](self.value)):
+            raise HilError(f'fault "{spec}": VALUE must be '
+                           f'{need[1] if need else "a finite number"}, not {self.value:g}')
 
     @classmethod
     def parse(cls, text: str) -> Fault:
@@ -128,6 +177,22 @@ class Fault:
     def hits(self, name: str, t: float) -> bool:
         target = self.message()
         return (target == "*" or target == name) and self.t0 <= t < self.t1
+
+
+FAULT_METAVAR = "KIND:TARGET:T0:T1[:VALUE]"
+
+
+def add_fault_option(parser) -> None:
+    """``--fault`` of ``vdyn simulate`` and ``vdyn rig``: one syntax, one meaning."""
+    parser.add_argument("--fault", action="append", default=[], metavar=FAULT_METAVAR,
+                        help=f"inject a fault ({', '.join(FAULT_KINDS)}) into the simulated "
+                             "frames; TARGET a message, a corner, NAME.Signal or *; repeatable")
+
+
+def parse_faults(specs: Sequence[str]) -> list[Fault]:
+    """The faults of ``--fault`` options; a malformed spec, an unknown kind or target is refused
+    (HilError naming the spec and what is known), never silently ignored."""
+    return [Fault.parse(text) for text in specs]
 
 
 @dataclass
@@ -211,7 +276,8 @@ def build_frames(sv: SensorValues, sensors: SensorConfig, rng: np.random.Generat
     frames: list[can.Message] = []
     for k in range(n):
         for name, values in _cycle_values(sv, k):
-            t = float(sv.t[k]) + OFFSETS[name] + jitter[k, list(OFFSETS).index(name)]
+            # a plain float: np.float64 stamps reach loggers as "np.float64(0.0)" (.csv)
+            t = float(sv.t[k] + OFFSETS[name] + jitter[k, list(OFFSETS).index(name)])
             msg = _frame(codec, name, values, t, senders.setdefault(name, _Sender()), faults,
                          rng)
             if msg is not None:

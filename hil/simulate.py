@@ -16,6 +16,7 @@ Truth file (``--truth``): ``.npz`` with arrays ``t`` (N,) and, shape (N, 4), ``b
 from __future__ import annotations
 
 import argparse
+import copy
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
@@ -28,7 +29,14 @@ from vdyn.estimator.params import CORNERS
 from vdyn.hil import roads
 from vdyn.hil.plant import FULL, QUARTER, PlantParams, PlantRun, simulate_plant
 from vdyn.hil.scenarios import Scenario, get, list_scenarios
-from vdyn.hil.sensors import Fault, SensorValues, build_frames, measure
+from vdyn.hil.sensors import (
+    Fault,
+    SensorValues,
+    add_fault_option,
+    build_frames,
+    measure,
+    parse_faults,
+)
 
 from vdyn.config import Config, load_config
 from vdyn.errors import HilError
@@ -177,6 +185,9 @@ def write_log(frames: Sequence[can.Message], path: str | Path) -> None:
     try:
         with can.Logger(str(path)) as logger:
             for msg in frames:
+                if type(msg.timestamp) is not float:  # np.float64 -> "np.float64(0.0)" in .csv
+                    msg = copy.copy(msg)
+                    msg.timestamp = float(msg.timestamp)
                 logger.on_message_received(msg)
     except ValueError as err:
         raise HilError(f"{path}: cannot write this log format: {err}") from err
@@ -224,7 +235,7 @@ def run_command(args: argparse.Namespace) -> int:
     if not args.scenario or not args.output:
         raise HilError("give a SCENARIO and -o LOG (or --list)")
     config = load_config(args.config)
-    faults = [Fault.parse(f) for f in args.fault or ()]
+    faults = parse_faults(args.fault)
     sc = get(args.scenario)
     print(f"vdyn simulate: {sc.name} for {args.duration or sc.duration} s ...", file=sys.stderr)
     run = simulate(sc, args.duration, config, args.seed, faults=faults, perturb=args.perturb)
@@ -247,6 +258,5 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", help="TOML configuration file")
     p.add_argument("--perturb", type=float, default=0.0,
                    help="scale the simulated vehicle's masses/stiffnesses by up to +-this")
-    p.add_argument("--fault", action="append", metavar="KIND:TARGET:T0:T1[:VALUE]",
-                   help="inject a fault (drop, stuck, burst, crc, repeat, jump, late)")
+    add_fault_option(p)
     p.set_defaults(func=run_command)

@@ -1,7 +1,7 @@
 """The documentation tells the truth about the code it describes.
 
-- docs/configuration.md lists every key of every table with its actual default, as the
-  dataclasses give them (docs/design.md §4: every key has a documented default);
+- docs/configuration.md lists every key of every table with its actual default and range, as
+  the dataclasses give them (docs/design.md §4: every key has a documented default);
 - the README's minimal ``gateway.toml`` is a configuration vdyn loads, with the values it shows;
 - the README's commands table has a row for every ``vdyn`` command and names every option of it;
 - every relative link of README.md and docs/*.md points at a file (and heading) the repository
@@ -19,10 +19,12 @@ import tomllib
 from pathlib import Path
 
 import pytest
+from vdyn.estimator.bounds import bound_of
 from vdyn.estimator.params import CORNERS, EstimatorConfig, Geometry, VehicleParams
 
 from vdyn.cli import build_parser
 from vdyn.config import (
+    CAN_BITRATE,
     DEFAULT_CAN,
     ChecksConfig,
     GatewayConfig,
@@ -53,13 +55,21 @@ def _toml(v) -> str:
     return repr(v)
 
 
+def _range(f: dataclasses.Field) -> str:
+    bound = bound_of(f)
+    return f"`{bound.text()}`" if bound is not None else "—"
+
+
 def expected_reference() -> list[str]:
-    """The reference table's rows, built from the dataclasses (and ``[can]``'s defaults)."""
-    rows = [f"| `[can]` | `{key}` | `{_toml(value)}` |" for key, value in DEFAULT_CAN.items()]
+    """The reference table's rows, built from the dataclasses and their bounds (and ``[can]``'s
+    defaults and bitrate range)."""
+    can_range = {"bitrate": f"`[{CAN_BITRATE[0]}, {CAN_BITRATE[1]}] bit/s`"}
+    rows = [f"| `[can]` | `{key}` | `{_toml(value)}` | {can_range.get(key, '—')} |"
+            for key, value in DEFAULT_CAN.items()]
     for table, cls in TABLES.items():
         default = cls()
-        rows += [f"| `[{table}]` | `{f.name}` | `{_toml(getattr(default, f.name))}` |"
-                 for f in dataclasses.fields(cls)]
+        rows += [f"| `[{table}]` | `{f.name}` | `{_toml(getattr(default, f.name))}` | "
+                 f"{_range(f)} |" for f in dataclasses.fields(cls)]
     return rows
 
 

@@ -6,14 +6,21 @@ or an out-of-range value raises :class:`~vdyn.errors.ConfigError` naming the fil
 
     gateway.toml: key "vehicle.FL.body_mass" must be a positive number, not -1.0
 
-Tables: ``[can]`` (passed to ``can.Bus``; any python-can keyword), ``[estimator]``,
-``[vehicle]`` with ``[vehicle.FL]`` ... overrides and ``[vehicle.geometry]``, ``[zenoh]``.
-A package that needs more keys adds a dataclass here and a field on :class:`Config`.
+Tables: ``[can]`` (passed to ``can.Bus``; the keys the chosen interface takes,
+:func:`check_can_table`), ``[estimator]``, ``[vehicle]`` with ``[vehicle.FL]`` ... overrides and
+``[vehicle.geometry]``, ``[zenoh]``, ``[gateway]``, ``[sensors]``, ``[checks]``.
+A package that needs more keys adds a dataclass here and a field on :class:`Config`; every
+numeric field is declared with :func:`~vdyn.estimator.bounds.ranged` (its range; a test fails
+for one without), and rules between tables go in :func:`_check_across`.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import importlib
+import inspect
+import math
 import tomllib
 import typing
 from collections.abc import Mapping
@@ -22,7 +29,15 @@ from pathlib import Path
 from typing import Any
 
 from vdyn.errors import ConfigError
-from vdyn.estimator.params import CORNERS, EstimatorConfig, Geometry, VehicleParams
+from vdyn.estimator.bounds import check_bounds, ranged
+from vdyn.estimator.params import (
+    CORNERS,
+    MAX_SUBSTEPS,
+    EstimatorConfig,
+    Geometry,
+    VehicleParams,
+    substeps_needed,
+)
 
 
 @dataclass(frozen=True)
@@ -56,23 +71,16 @@ class GatewayConfig:
     ``reconnect_min``/``reconnect_max``: backoff bounds (s) when the bus is lost;
     ``status_period``: seconds between two Zenoh status messages."""
 
-    affinity: tuple[int, ...] = ()
-    priority: int = 0
+    affinity: tuple[int, ...] = ranged((), 0, 1023, length=(0, 1024))
+    priority: int = ranged(0, 0, 99)
     lock_memory: bool = False
-    stale_after: float = 0.5
-    reconnect_min: float = 0.05
-    reconnect_max: float = 0.5
-    status_period: float = 0.5
+    stale_after: float = ranged(0.5, 0.01, 60.0, unit="s")
+    reconnect_min: float = ranged(0.05, 0.001, 60.0, unit="s")
+    reconnect_max: float = ranged(0.5, 0.001, 600.0, unit="s")
+    status_period: float = ranged(0.5, 0.01, 1.0, unit="s")
 
     def __post_init__(self) -> None:
-        if any(c < 0 for c in self.affinity):
-            raise ConfigError('key "affinity" must list CPU numbers >= 0', "affinity")
-        if not 0 <= self.priority <= 99:
-            raise ConfigError(f'key "priority" must be 0..99, not {self.priority}', "priority")
-        for key in ("stale_after", "reconnect_min", "reconnect_max", "status_period"):
-            if not getattr(self, key) > 0:
-                raise ConfigError(f'key "{key}" must be a positive number, not '
-                                  f'{getattr(self, key)}', key)
+        check_bounds(self)
         if self.reconnect_max < self.reconnect_min:
             raise ConfigError('key "reconnect_max" must be >= reconnect_min', "reconnect_max")
 
@@ -85,22 +93,16 @@ class SensorConfig:
     ``measurement_noise`` (0.3, 0.2, 0.001 in the paper), which also covers model error.
     ``jitter``: timestamp jitter (s, uniform in [0, jitter]); ``seed``: default random seed."""
 
-    body_accel_noise: float = 0.05
-    wheel_accel_noise: float = 0.1
-    damper_noise: float = 2e-4
-    rate_noise: float = 0.002
-    speed_noise: float = 0.02
-    jitter: float = 2e-5
-    seed: int = 1
+    body_accel_noise: float = ranged(0.05, 0, 30.0, unit="m/s^2")
+    wheel_accel_noise: float = ranged(0.1, 0, 200.0, unit="m/s^2")
+    damper_noise: float = ranged(2e-4, 0, 0.15, unit="m")
+    rate_noise: float = ranged(0.002, 0, 3.0, unit="rad/s")
+    speed_noise: float = ranged(0.02, 0, 10.0, unit="m/s")
+    jitter: float = ranged(2e-5, 0, 1e-3, unit="s", open_high=True)
+    seed: int = ranged(1, 0, 2**63 - 1)
 
     def __post_init__(self) -> None:
-        for key in ("body_accel_noise", "wheel_accel_noise", "damper_noise", "rate_noise",
-                    "speed_noise", "jitter"):
-            value = getattr(self, key)
-            if not value >= 0:
-                raise ConfigError(f'key "{key}" must be a number >= 0, not {value!r}', key)
-        if self.jitter >= 1e-3:
-            raise ConfigError(f'key "jitter" must be below 1 ms, not {self.jitter}', "jitter")
+        check_bounds(self)
 
 
 @dataclass(frozen=True)
@@ -121,39 +123,93 @@ class ChecksConfig:
     ``max_gap``: a silence longer than this resets the filters instead of filling cycles;
     ``rate_filter_tau``: time constant of the low-pass on the differentiated roll/pitch rates."""
 
-    timeout_factor: float = 3.0
-    max_delta_counter: int = 2
-    max_bad_frames: int = 5
-    stuck_frames: int = 50
-    recover_cycles: int = 10
-    speed_hold: float = 0.5
-    fallback_speed: float = 15.0
-    bind_early: float = 0.0005
-    close_after: float = 0.003
-    imu_grace: float = 0.002
-    max_gap: float = 1.0
-    rate_filter_tau: float = 0.004
+    timeout_factor: float = ranged(3.0, 1.5, 100.0)
+    max_delta_counter: int = ranged(2, 1, 13)
+    max_bad_frames: int = ranged(5, 1, 1000)
+    stuck_frames: int = ranged(50, 0, 100000)
+    recover_cycles: int = ranged(10, 1, 10000)
+    speed_hold: float = ranged(0.5, 0, 10.0, unit="s", open_low=True)
+    fallback_speed: float = ranged(15.0, 0, 80.0, unit="m/s")
+    bind_early: float = ranged(0.0005, 0, 0.1, unit="s")
+    close_after: float = ranged(0.003, 0, 0.1, unit="s", open_low=True)
+    imu_grace: float = ranged(0.002, 0, 0.1, unit="s", open_low=True)
+    max_gap: float = ranged(1.0, 0, 60.0, unit="s", open_low=True)
+    rate_filter_tau: float = ranged(0.004, 0, 1.0, unit="s", open_low=True)
 
     def __post_init__(self) -> None:
-        for key in ("timeout_factor", "speed_hold", "close_after", "imu_grace", "max_gap",
-                    "rate_filter_tau"):
-            if not getattr(self, key) > 0:
-                raise ConfigError(f'key "{key}" must be a positive number, not '
-                                  f'{getattr(self, key)!r}', key)
-        for key in ("fallback_speed", "bind_early"):
-            if not getattr(self, key) >= 0:
-                raise ConfigError(f'key "{key}" must be a number >= 0, not '
-                                  f'{getattr(self, key)!r}', key)
-        if not 1 <= self.max_delta_counter <= 13:
-            raise ConfigError('key "max_delta_counter" must be 1..13', "max_delta_counter")
-        for key in ("max_bad_frames", "recover_cycles"):
-            if getattr(self, key) < 1:
-                raise ConfigError(f'key "{key}" must be >= 1', key)
-        if self.stuck_frames < 0:
-            raise ConfigError('key "stuck_frames" must be >= 0 (0: off)', "stuck_frames")
+        check_bounds(self)
 
 
 DEFAULT_CAN: Mapping[str, Any] = {"interface": "socketcan", "channel": "can0", "bitrate": 1000000}
+
+# [can] keys every interface takes: can.BusABC's (channel, can_filters), can.Bus()'s interface
+# and python-can's generic bus keys (bitrate; fd and data_bitrate for CAN FD), which python-can's
+# own configuration hands to every interface. The rest: the interface class' named parameters.
+CAN_COMMON_KEYS = frozenset({"interface", "channel", "can_filters", "bitrate", "fd",
+                             "data_bitrate"})
+# python-can-remote's client sends its keywords on to the server's bus: vdyn broker's "virtual"
+CAN_FORWARDS = {"remote": "virtual"}
+# the DBC's worst-case load is 34.1 % of 1 Mbit/s: 68 % at 500 kbit/s, over 100 % below 341
+CAN_BITRATE = (500_000, 1_000_000)
+CAN_DATA_BITRATE = (500_000, 16_000_000)
+
+
+@functools.cache
+def can_keywords(interface: str) -> frozenset[str] | None:
+    """The ``[can]`` keys python-can's ``interface`` takes (see ``CAN_COMMON_KEYS``), or None
+    when its bus class cannot be imported here (a driver missing: opening the bus tells)."""
+    import can  # only for a table that is loaded: vdyn.config itself stays light
+
+    module, name = can.interfaces.BACKENDS[interface]
+    try:
+        cls = getattr(importlib.import_module(module), name)
+    except (ImportError, OSError, AttributeError):
+        return None
+    kinds = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+    named = {n for n, q in inspect.signature(cls.__init__).parameters.items()
+             if n != "self" and q.kind in kinds}
+    forwarded = can_keywords(CAN_FORWARDS[interface]) if interface in CAN_FORWARDS else None
+    return frozenset(CAN_COMMON_KEYS | named | (forwarded or set()))
+
+
+def _finite_everywhere(value: Any, key: str) -> None:
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ConfigError(f'key "{key}" must be a finite number, not {value!r}', key)
+    if isinstance(value, Mapping):
+        for k, v in value.items():
+            _finite_everywhere(v, f"{key}.{k}")
+    elif isinstance(value, list | tuple):
+        for k, v in enumerate(value):
+            _finite_everywhere(v, f"{key}[{k}]")
+
+
+def check_can_table(table: Mapping[str, Any]) -> None:
+    """Refuse a ``[can]`` table python-can would not take as it is: an unknown interface, a key
+    that interface does not take (python-can would swallow it in ``**kwargs``), a non-finite
+    number, a bitrate outside ``CAN_BITRATE``. Errors name ``can.KEY``."""
+    import can
+
+    interface = table.get("interface")
+    if not isinstance(interface, str) or interface not in can.VALID_INTERFACES:
+        raise ConfigError(f'key "can.interface" must be a python-can interface '
+                          f'(one of {", ".join(sorted(can.VALID_INTERFACES))}), not '
+                          f'{interface!r}', "can.interface")
+    for key, value in table.items():
+        _finite_everywhere(value, f"can.{key}")
+    for key, (lo, hi) in (("bitrate", CAN_BITRATE), ("data_bitrate", CAN_DATA_BITRATE)):
+        value = table.get(key)
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int)
+                                  or not lo <= value <= hi):
+            raise ConfigError(f'key "can.{key}" must be an integer in [{lo}, {hi}] bit/s, not '
+                              f"{value!r}", f"can.{key}")
+    known = can_keywords(interface)
+    if known is None:
+        return
+    for key in table:
+        if key not in known:
+            raise ConfigError(
+                f'key "can.{key}" is not taken by python-can\'s "{interface}" interface '
+                f'(it takes {", ".join(sorted(known))})', f"can.{key}")
 
 
 @dataclass(frozen=True)
@@ -237,7 +293,37 @@ def _load_can(doc: Mapping[str, Any]) -> dict[str, Any]:
         raise ConfigError('"can" must be a table', "can")
     can = dict(DEFAULT_CAN)
     can.update(table)
+    check_can_table(can)
     return can
+
+
+def _check_across(estimator: EstimatorConfig, corners: tuple[VehicleParams, ...],
+                  gateway: GatewayConfig, checks: ChecksConfig) -> None:
+    """The rules between tables: RK4 stable per corner, cycle timing inside one period."""
+    period = estimator.sample_time
+    for corner, p in zip(CORNERS, corners, strict=True):
+        need = substeps_needed(p, estimator)
+        if need is None:
+            raise ConfigError(
+                f'table "vehicle.{corner}" cannot be integrated in real time: its fastest mode '
+                f"makes RK4 diverge even with {MAX_SUBSTEPS} sub-steps of "
+                f'"estimator.sample_time" ({period} s); check its masses, stiffnesses, '
+                "damper map and friction", f"vehicle.{corner}")
+        if need > estimator.integration_substeps:
+            raise ConfigError(
+                f'key "estimator.integration_substeps" ({estimator.integration_substeps}) is '
+                f"too few for vehicle.{corner}: its fastest mode makes a {period} s RK4 step "
+                f"diverge; it needs at least {need}", "estimator.integration_substeps")
+    if checks.close_after + checks.bind_early > period:
+        raise ConfigError(f'keys "checks.close_after" + "checks.bind_early" must not exceed '
+                          f'"estimator.sample_time" ({period})', "checks.close_after")
+    if not checks.imu_grace < period:
+        raise ConfigError(f'key "checks.imu_grace" ({checks.imu_grace}) must be below '
+                          f'"estimator.sample_time" ({period})', "checks.imu_grace")
+    if gateway.stale_after < 2 * period:
+        raise ConfigError(f'key "gateway.stale_after" ({gateway.stale_after}) must be at least '
+                          f'two periods of "estimator.sample_time" ({2 * period} s)',
+                          "gateway.stale_after")
 
 
 def _load_vehicle(doc: Mapping[str, Any]) -> tuple[VehicleParams, tuple[VehicleParams, ...],
@@ -264,6 +350,7 @@ def config_from_dict(doc: Mapping[str, Any], source: str = "<dict>") -> Config:
         gateway = from_table(GatewayConfig, doc.get("gateway", {}), "gateway")
         sensors = from_table(SensorConfig, doc.get("sensors", {}), "sensors")
         checks = from_table(ChecksConfig, doc.get("checks", {}), "checks")
+        _check_across(estimator, corners, gateway, checks)
     except ConfigError as err:
         raise ConfigError(f"{source}: {err}", err.key) from err
     return Config(can=can, estimator=estimator, vehicle=vehicle, corners=corners,

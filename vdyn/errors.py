@@ -10,6 +10,7 @@
      |    +-- DbcError        the DBC file does not fit the bus contract
      |    +-- EncodeError     a value the codec cannot put in a frame (not finite, missing)
      |    +-- LogFormatError  an input that is not a CAN log python-can reads
+     |    |    +-- LogTruncatedError  a log cut before its end (frames read up to the cut)
      |    +-- BrokerError     ``vdyn broker`` cannot start (port taken, python-can-remote missing)
      +-- HilError             hil/: the simulated world
  +-- MissingExtraError    a command needs an optional extra that is not installed (exit code 2)
@@ -56,6 +57,15 @@ class EncodeError(GatewayError):
 
 class LogFormatError(GatewayError):
     """An input file that is not a CAN log python-can can read."""
+
+
+class LogTruncatedError(LogFormatError):
+    """A CAN log cut before its end; ``truncation`` (a ``vdyn.gateway.logfiles.Truncation``)
+    says where. Raised after the whole frames were read."""
+
+    def __init__(self, message: str, truncation: object = None) -> None:
+        super().__init__(message)
+        self.truncation = truncation
 
 
 class BrokerError(GatewayError):

@@ -7,6 +7,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from vdyn.estimator import quarter_car as qc
 from vdyn.estimator.bank import EstimatorBank
+from vdyn.estimator.health import covariance_bounds
 from vdyn.estimator.model import NativeModel
 from vdyn.estimator.params import EstimatorConfig, VehicleParams
 from vdyn.estimator.srukf import SRUKF
@@ -43,6 +44,7 @@ def test_interface(kind, backend, corner_run, compiled_kernels):
     np.testing.assert_array_equal(out.body_vel, out.x[:, qc.XD_B])
     np.testing.assert_array_equal(out.wheel_vel, out.x[:, qc.XD_W])
     assert out.reset.dtype == bool and out.converged.dtype == bool
+    assert out.fault.shape == (4, 3) and out.fault.dtype == bool and not out.fault.any()
     assert not out.reset.any() and not out.converged.any()  # 3 samples: not yet converged
     assert np.all(out.tire_force > 0) and np.all(out.std > 0)
 
@@ -52,13 +54,14 @@ def test_backends_agree_over_a_run(kind, corner_run, compiled_kernels):
     _, Y, _, R = corner_run
     corners = [VehicleParams(), VehicleParams(wheel_mass=50.0), VehicleParams(road_beta=0.2),
                VehicleParams(transmission_slope=0.0)]
-    a = drive(EstimatorBank(EstimatorConfig(kind=kind), corners, "numpy"), Y, R, 130)
-    b = drive(EstimatorBank(EstimatorConfig(kind=kind), corners, "numba"), Y, R, 130)
+    a = drive(EstimatorBank(EstimatorConfig(kind=kind), corners, "numpy"), Y, R, 400)
+    b = drive(EstimatorBank(EstimatorConfig(kind=kind), corners, "numba"), Y, R, 400)
     for oa, ob in zip(a, b, strict=False):
         np.testing.assert_allclose(oa.x, ob.x, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(oa.tire_force, ob.tire_force, rtol=1e-12)
         np.testing.assert_array_equal(oa.converged, ob.converged)
-    assert b[-1].converged.all()  # 130 samples > 0.5 s
+        np.testing.assert_array_equal(oa.fault, ob.fault)
+    assert b[-1].converged.all()  # the covariance has come down from the safe factor
 
 
 def test_kind_srukf_ignores_the_obstacle_input(corner_run):
@@ -66,6 +69,7 @@ def test_kind_srukf_ignores_the_obstacle_input(corner_run):
     plain = EstimatorBank(EstimatorConfig(kind="srukf"), [VehicleParams()] * 4, "numpy")
     xo = EstimatorBank(EstimatorConfig(kind="srukf_xo"), [VehicleParams()] * 4, "numpy")
     ref = SRUKF(NativeModel(VehicleParams()), EstimatorConfig())
+    ref.S_x = np.diag(covariance_bounds(EstimatorConfig(), VehicleParams())[1])  # the bank's start
     for k in range(15):
         a = plain.step(np.tile(Y[k], (4, 1)), np.ones((4, 3), bool), 20.0, np.full(4, np.nan))
         b = xo.step(np.tile(Y[k], (4, 1)), np.ones((4, 3), bool), 20.0, np.full(4, R[k]))
@@ -99,6 +103,8 @@ def test_per_corner_parameters(corner_run):
     corners = [VehicleParams(body_mass=150.0 + 40 * c) for c in range(4)]
     bank = EstimatorBank(EstimatorConfig(), corners, "numpy")
     refs = [SRUKF(NativeModel(p), EstimatorConfig()) for p in corners]
+    for r, p in zip(refs, corners, strict=True):  # the bank's start: each corner's safe factor
+        r.S_x = np.diag(covariance_bounds(EstimatorConfig(), p)[1])
     for k in range(20):
         out = bank.step(np.tile(Y[k], (4, 1)), np.ones((4, 3), bool), 20.0, np.zeros(4))
         for r in refs:
@@ -140,6 +146,8 @@ def test_models_force_the_numpy_path_and_ekf_runs_on_them():
     from vdyn.estimator.fmu.ekf import ModelEKF
 
     single = ModelEKF(NativeModel(VehicleParams()), EstimatorConfig(kind="ekf"))
+    single.P = np.diag(np.square(covariance_bounds(EstimatorConfig(kind="ekf"),
+                                                   VehicleParams())[1]))  # the bank's start
     rng = np.random.default_rng(3)
     for _ in range(20):
         y = rng.normal([0.0, 0.0, 0.0], [0.5, 2.0, 0.002], size=(4, 3))
@@ -157,9 +165,7 @@ def test_models_force_the_numpy_path_and_ekf_runs_on_them():
 def test_reset_one_corner(backend, corner_run, compiled_kernels):
     _, Y, _, R = corner_run
     bank = EstimatorBank(EstimatorConfig(), [VehicleParams()] * 4, backend)
-    drive(bank, Y, R, 20)
-    for _ in range(110):  # predict only, to reach converged quickly
-        bank.step(np.zeros((4, 3)), np.zeros((4, 3), bool), 20.0, np.zeros(4))
+    drive(bank, Y, R, 400)  # converged
     bank.reset(1)
     out = bank.step(np.zeros((4, 3)), np.zeros((4, 3), bool), 20.0, np.zeros(4))
     fresh = EstimatorBank(EstimatorConfig(), [VehicleParams()] * 4, backend)

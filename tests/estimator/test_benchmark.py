@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from vdyn.estimator import benchmark
 from vdyn.estimator.params import VehicleParams
-from vdyn.estimator.stimulus import random_road
+from vdyn.estimator.stimulus import ROAD_BAND, random_road, road_velocity
 
 from vdyn.cli import main
 from vdyn.errors import MissingExtraError
@@ -53,6 +53,45 @@ def test_random_road_is_four_seeded_corners():
     # the road moves the car: accelerations and deflection well above the sensor noise alone
     assert np.all(np.isfinite(ys))
     assert np.all(np.std(ys, axis=(0, 1)) > 2.0 * np.array([0.3, 0.2, 0.001]))
+
+
+def test_road_velocity_has_the_psd_it_states():
+    """The shared random road in time: height PSD 0.2157 a^2 / f in the band, so the velocity
+    PSD is (2 pi f)^2 times that (Welch's estimate within 15 % per band); from rest at t <= 0."""
+    from scipy.signal import welch
+
+    amplitude, dt = 0.02, 1e-3
+    t = np.arange(0.5, 1200.0, dt)
+    vel = road_velocity(np.random.default_rng(6), 1200.0, amplitude)(t)
+    f, g = welch(vel, fs=1.0 / dt, nperseg=1 << 14)
+    target = (2 * np.pi * f) ** 2 * 0.2157 * amplitude**2 / np.maximum(f, 1e-9)
+    edges = np.geomspace(ROAD_BAND[0] * 1.3, ROAD_BAND[1] * 0.85, 9)
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        sel = (f >= lo) & (f < hi)
+        assert abs(g[sel].mean() / target[sel].mean() - 1) < 0.15, (lo, hi)
+    assert np.mean(g[f > 1.2 * ROAD_BAND[1]]) < 1e-3 * np.mean(g[(f > 2) & (f < 10)])
+    early = road_velocity(np.random.default_rng(6), 2.0)(np.array([-1.0, 0.0, 0.25]))
+    assert early[0] == early[1] == 0.0 and early[2] != 0.0
+
+
+def test_the_bus_test_stream_is_driven_by_the_shared_road():
+    """gateway.synthetic's cars ride stimulus.road_velocity (the OBSTACLE frame carries the
+    front road's velocity, quantised by the DBC; the rear one wheelbase / speed later)."""
+    from vdyn.estimator.params import Geometry
+    from vdyn.gateway.codec import Codec
+    from vdyn.gateway.synthetic import generate
+
+    codec = Codec()
+    run = generate(1.0, seed=5, speed=20.0)
+    road = road_velocity(np.random.default_rng(5), 1.0)
+    obstacle = codec.layout("OBSTACLE").frame_id
+    sent = np.array([[codec.decode(m)[f"Vel_{c}"] for c in ("FL", "RL")]
+                     for m in run.frames if m.arbitration_id == obstacle])
+    delay = Geometry().wheelbase / 20.0
+    want = np.stack([road(run.t), road(run.t - delay) * (run.t >= delay)], axis=1)
+    scale = codec.layout("OBSTACLE").signals[0].scale
+    np.testing.assert_allclose(sent, want, atol=scale / 2 + 1e-9)
+    assert np.ptp(want[:, 0]) > 0.2
 
 
 @pytest.fixture()

@@ -91,7 +91,10 @@ def test_persistent_innovation_resets_after_nis_reset_steps(kind, backend, compi
     y = np.zeros((4, 3))
     y[2, 2] = 0.3  # RL reports a damper deflection of 30 cm, forever
     resets = [k for k in range(40) if quiet_step(bank, y).reset[2]]
-    assert resets == [11, 23, 35]
+    # 12 failed updates each; the SR-UKF's first update after a (re)start may pass the gate:
+    # the safe factor (std x_b, x_w ~ 0.1 m) admits 30 cm at ~2.7 sigma
+    period = resets[1] - resets[0]
+    assert period in (12, 13) and resets == [period - 1, 2 * period - 1, 3 * period - 1]
     assert bank.health.last_cause[2] == hl.CAUSE_NIS
     assert bank.health.reset_counts[[0, 1, 3]].sum() == 0
 
@@ -133,14 +136,33 @@ def test_a_curb_strike_is_no_reason_to_reset(kind, compiled_kernels):
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_converged_after_converge_time(backend, compiled_kernels):
+def test_converged_is_the_covariance_not_a_count(backend, compiled_kernels):
+    """Converged = the posterior std of xd_b, xd_w within CONVERGE_FACTOR x steady state, whatever
+    the number of steps: an outage (prediction only) makes the covariance grow and the corner
+    unconverged (the old rule, 125 steps without a reset, called it converged after 0.5 s of
+    nothing at all); a reset starts from the safe factor, unconverged."""
     bank = bank_for("srukf", backend)
-    n = hl.converge_steps(bank.config)
-    assert n == 125
-    nothing = np.zeros((4, 3), bool)  # predict-only steps count as well (and run fast)
-    flags = [quiet_step(bank, valid=nothing).converged.all() for _ in range(n + 1)]
-    assert not any(flags[:n - 1]) and flags[n - 1] and flags[n]
+    (bound_b, bound_w), safe = hl.covariance_bounds(bank.config, P)
+    assert safe[1] > 10 * bound_b and safe[3] > 10 * bound_w  # the safe factor is honest
+    first = quiet_step(bank)
+    np.testing.assert_allclose(first.std[:, 1], first.std[0, 1])
+    assert not first.converged.any()  # start-up: from the safe factor
+    outs = [quiet_step(bank) for _ in range(400)]
+    k_conv = next(k for k, o in enumerate(outs) if o.converged.all())
+    assert all(o.converged.all() for o in outs[k_conv:])
+    std = outs[k_conv].std
+    assert np.all(std[:, 1] <= bound_b) and np.all(std[:, 3] <= bound_w)
+    assert np.any(outs[k_conv - 1].std[:, 1] > bound_b) or np.any(outs[k_conv - 1].std[:, 3]
+                                                                  > bound_w)
+    nothing = np.zeros((4, 3), bool)
+    during = [quiet_step(bank, valid=nothing) for _ in range(125)]  # a 0.5 s outage
+    assert not during[-1].converged.any()
+    assert during[-1].std[0, 1] > 10 * bound_b
+    back = [quiet_step(bank) for _ in range(400)]
+    flags = [o.converged.all() for o in back]
+    assert not flags[0] and flags[-1]
     y = np.zeros((4, 3))
     y[0, 0] = np.nan
     out = quiet_step(bank, y)
     np.testing.assert_array_equal(out.converged, [False, True, True, True])
+    np.testing.assert_allclose(out.std[0], safe, rtol=1e-12)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from vdyn.estimator import kernels as kn
 from vdyn.estimator import quarter_car as qc
 from vdyn.estimator.bank import EstimatorBank
 from vdyn.estimator.params import EstimatorConfig, VehicleParams
@@ -36,6 +37,15 @@ def random_adaptive_means(rng):
     return np.hstack([pn, ps])
 
 
+def random_fault_monitor(rng):
+    """(4, 6) fault monitor state (estimator.adaptive): windowed NIS q around the thresholds
+    (some channels crossing them this step) and fault flags."""
+    on = np.array(kn.FAULT_ON)
+    q = on * 10.0 ** rng.uniform(-1.0, 0.5, size=(4, 3))
+    flag = rng.choice([0.0, 1.0, -1.0, -float(kn.FAULT_HOLD)], size=(4, 3))
+    return np.hstack([q, flag])
+
+
 def set_state(banks, x, S, aux):
     ref, fast = banks
     for c, f in enumerate(ref._filters):
@@ -46,6 +56,7 @@ def set_state(banks, x, S, aux):
         else:
             f.S_x = S[c].copy()
         f.adapter.pn[:], f.adapter.ps[:] = aux[c, 3:6], aux[c, 6:9]
+        f.adapter.q[:], f.adapter.flag[:] = aux[c, 9:12], aux[c, 12:15]
     fast._compiled.x[:] = x
     fast._compiled.S[:] = S @ S.transpose(0, 2, 1) if fast.kind == "ekf" else S
     fast._compiled.aux[:] = aux
@@ -110,7 +121,8 @@ def test_compiled_step_equals_numpy(banks, seed, speed):
     rng = np.random.default_rng(seed)
     x, S = random_state(rng)
     aux = np.column_stack([rng.normal(scale=0.01, size=4), rng.integers(0, 3, size=4),
-                           rng.normal(scale=0.2, size=4), random_adaptive_means(rng)]).astype(float)
+                           rng.normal(scale=0.2, size=4), random_adaptive_means(rng),
+                           random_fault_monitor(rng)]).astype(float)
     set_state(banks, x, S, aux)
     valid = rng.random((4, 3)) < 0.7
     xo = rng.normal(scale=0.3, size=4)
@@ -126,6 +138,7 @@ def test_compiled_step_equals_numpy(banks, seed, speed):
         b = ref.step(y, valid, speed, xo)
         np.testing.assert_array_equal(a.reset, b.reset)
         np.testing.assert_array_equal(a.converged, b.converged)
+        np.testing.assert_array_equal(a.fault, b.fault)
         # the innovation cancels y against its prediction: scale by y in units of its noise
         y_scale = np.max(np.where(valid, np.abs(y), 0.0) / MEAS_STD, axis=1)
         assert np.all(np.abs(np.sqrt(a.nis) - np.sqrt(b.nis)) <= 1e-12 * np.maximum(1, y_scale))

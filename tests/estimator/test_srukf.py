@@ -44,6 +44,13 @@ def make_filterpy(cfg, p, cls=UnscentedKalmanFilter, idx=(0, 1, 2)):
     return ukf
 
 
+def q_lost(cfg):
+    """Q of a step without the wheel acceleration: q(x_g) -> road_noise_lost (SRUKF.step)."""
+    q = np.array(cfg.process_noise, dtype=float)
+    q[4] = cfg.road_noise_lost
+    return np.diag(q**2)
+
+
 def rel_errors(x, P, x_ref, P_ref):
     sig = np.sqrt(np.diagonal(P_ref))
     ex = np.max(np.abs(x - x_ref) / np.maximum(np.abs(x_ref), sig))
@@ -90,6 +97,8 @@ def test_measurement_subsets_equal_reduced_ukf(corner_run, mask):
     idx = tuple(k for k in range(3) if mask[k])
     f = SRUKF(NativeModel(VehicleParams()), cfg)
     ref = make_filterpy(cfg, VehicleParams(), idx=idx)
+    if mask[0] and not mask[1]:  # body but no wheel acceleration: as a lost frame
+        ref.Q = q_lost(cfg)
     for y, o in zip(Y[:150], R[:150], strict=False):
         y = y.copy()
         y[~np.array(mask, bool)] = np.nan  # an unused measurement is never read

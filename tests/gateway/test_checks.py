@@ -4,7 +4,7 @@ from collections import Counter
 
 import can
 import pytest
-from vdyn.gateway.checks import FrameStatus, MessageChecker
+from vdyn.gateway.checks import RESYNC_FRAMES, FrameStatus, MessageChecker
 from vdyn.gateway.codec import Codec
 
 from vdyn.config import ChecksConfig
@@ -43,11 +43,91 @@ def test_repeated_counter_is_not_fresh():
     assert counts["repeated"] == 1
 
 
-def test_jump_is_wrong_sequence_then_resyncs():
+def test_jump_is_believed_after_the_confirming_frames():
+    """A sender restart (a new sequence, continued): rejected until RESYNC_FRAMES frames of it
+    came with none of the old sequence in between, then used. (Before these rules one frame
+    moved the sequence: [7, 8] were WRONG_SEQUENCE, OK.)"""
     chk, counts = checker(max_delta_counter=2)
-    got = feed(chk, [1, 2, 7, 8])
-    assert got[2] == FrameStatus.WRONG_SEQUENCE and got[3] == FrameStatus.OK
-    assert counts["sequence"] == 1
+    got = feed(chk, [1, 2, 7, 8, 9, 10])
+    assert RESYNC_FRAMES == 3
+    assert got[2:] == [FrameStatus.WRONG_SEQUENCE, FrameStatus.WRONG_SEQUENCE,
+                       FrameStatus.OK_SOME_LOST, FrameStatus.OK]
+    assert counts["sequence"] == 2 and chk.resyncs == 1
+    assert chk.values == pytest.approx((0.5, 0.01))  # frame 10 is the one used
+
+
+def test_restart_with_a_lost_frame_and_a_wrap_is_accepted():
+    chk, counts = checker(max_delta_counter=2)
+    got = feed(chk, [5, 6, 13, 0, 1])   # 13 -> 0 wraps (15 is invalid), 0 -> 1
+    assert got[-1] == FrameStatus.OK_SOME_LOST and counts["sequence"] == 2
+    chk2, _ = checker(max_delta_counter=2)
+    got = feed(chk2, [5, 6, 12, 14, 1])  # steps of 2 inside the new sequence confirm it too
+    assert got[-1] == FrameStatus.OK_SOME_LOST
+
+
+def test_replayed_frames_between_the_genuine_ones_cost_only_themselves():
+    """Old frames (valid CRC, their old counters) after every genuine frame: each is rejected
+    by itself, every genuine frame is used (before these rules the genuine ones were rejected as
+    ``sequence`` from the first replayed frame on and the message went unhealthy)."""
+    chk, counts = checker()
+    genuine = [k % 15 for k in range(3, 60)]
+    got = []
+    for k, c in enumerate(genuine):
+        t = 0.004 * k
+        got.append(chk.check(frame(c, t, accel=0.1 * k, defl=1e-4 * k), t))
+        if k >= 1:
+            stale = frame((c - 5) % 15, t + 1e-4, accel=-9.0 - k)  # replayed from 20 ms before
+            assert chk.check(stale, t + 1e-4) == FrameStatus.WRONG_SEQUENCE
+    assert got[0] == FrameStatus.INITIAL and set(got[1:]) == {FrameStatus.OK}
+    assert counts == {"initial": 1, "sequence": len(genuine) - 1}
+    assert chk.healthy and chk.resyncs == 0 and chk.values[0] == pytest.approx(0.1 * 56)
+
+
+def test_a_flood_of_one_frame_does_not_break_the_genuine_sequence():
+    """One captured frame repeated ten times a cycle: rejected (``repeated``/``sequence``), the
+    message stays healthy and every genuine frame is used, also where the flood's counter is
+    the next one of the sequence (a payload refused once is refused again: REFUSED_MEMORY)."""
+    chk, counts = checker()
+    flood = frame(9, 0.0, accel=-50.0)
+    used = stolen = 0
+    for k in range(150):
+        t = 0.004 * k
+        if chk.check(frame(k % 15, t, accel=0.1), t) in (FrameStatus.OK, FrameStatus.OK_SOME_LOST):
+            used += 1
+        for j in range(10):
+            if chk.check(flood, t + 3e-4 * (j + 1)) in (FrameStatus.OK, FrameStatus.OK_SOME_LOST):
+                stolen += 1
+    assert chk.healthy and counts["hysteresis"] == 0
+    assert used == 150 - 1 and stolen == 0
+    assert counts["repeated"] + counts["sequence"] == 1500
+
+
+def test_a_refused_payload_is_refused_again_when_its_counter_fits():
+    """A copy of a frame refused off-sequence, coming again within ``timeout`` where its
+    counter fits, is refused too (``repeated``); the genuine frame with that counter is used."""
+    chk, counts = checker()
+    feed(chk, [1, 2, 3])
+    copy = frame(6, 0.0101, accel=7.0)
+    assert chk.check(copy, 0.0101) == FrameStatus.WRONG_SEQUENCE   # 3 -> 6: off-sequence
+    feed(chk, [4, 5], t0=0.012)
+    assert chk.check(copy, 0.0165) == FrameStatus.REPEATED        # 5 -> 6 would fit
+    assert chk.check(frame(6, 0.02, accel=0.3), 0.02) == FrameStatus.OK
+    assert counts == {"initial": 1, "sequence": 1, "repeated": 1}
+    chk.restart()                                                  # the stream starts over
+    assert chk.check(copy, 1.0) == FrameStatus.INITIAL
+
+
+def test_two_interleaved_candidate_sequences_do_not_stop_a_resync():
+    """The old sender is gone; two new sequences come interleaved (a restarted sender and a
+    replay): the candidates are followed apart, so one of them is adopted."""
+    chk, _ = checker()
+    feed(chk, [1, 2, 3])
+    got = []
+    for k in range(4):
+        got.append(chk.check(frame(8 + k, 0.02 + 0.004 * k), 0.02 + 0.004 * k))
+        chk.check(frame(12 + k, 0.021 + 0.004 * k), 0.021 + 0.004 * k)
+    assert got == [FrameStatus.WRONG_SEQUENCE, FrameStatus.WRONG_SEQUENCE,
+                   FrameStatus.OK_SOME_LOST, FrameStatus.OK] and chk.resyncs == 1
 
 
 def test_counter_15_is_invalid():

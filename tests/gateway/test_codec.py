@@ -300,3 +300,21 @@ def test_a_dbc_off_the_contract_is_refused_naming_it(tmp_path, mutate, match):
     path.write_text(mutate(DEFAULT_DBC.read_text()))
     with pytest.raises(DbcError, match=f"car\\.dbc: ({match})"):
         Codec(path)
+
+
+@pytest.mark.parametrize("mode", [0, 1, 2, 3])
+@pytest.mark.parametrize("foreign", [0, 1])
+def test_status_foreign_output_bit_decodes_with_cantools(mode, foreign):
+    """VDYN_STATUS.ForeignOutput (bit 14; Mode is bits 12-13, bit 15 spare):
+    the processor's packer (contract order) and cantools agree, no signal bleeds into
+    another."""
+    layout = CODEC.layout("VDYN_STATUS")
+    assert [s.name for s in layout.signals][-1] == "ForeignOutput"
+    values = dict(Mode=mode, CycleCounter=0xFFFF, ProcTime=4095, Missing=0x7F, Rejected=0x7F,
+                  ResetMask=0xF, SpeedFallback=1, Overrun=1, ForeignOutput=foreign)
+    data = CODEC.frame_packer(layout.frame_id)(*(values[s.name] for s in layout.signals), 7)
+    got = DB.decode_message("VDYN_STATUS", bytes(data), decode_choices=False)
+    assert got == {**values, "CRC": data[0], "Counter": 7}
+    sig = DB.get_message_by_name("VDYN_STATUS").get_signal_by_name("ForeignOutput")
+    assert (sig.start, sig.length) == (14, 1)
+    assert data[1] >> 7 == 0                                   # bit 15: spare, 0

@@ -215,3 +215,42 @@ def test_sigterm_stops_within_a_second_with_a_summary(tmp_path):
     assert any("stopped:" in ln for ln in lines)
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["cycles"] == 0 and summary["reconnects"] == 0
+
+
+def test_wild_stamps_cost_those_frames_live(sim):
+    """A sender's stamps are data: NaN, +1000 s, two frames 5 s ahead, one 3 s back, in the
+    stream the daemon receives (preserve_timestamps). The output is the offline processing of
+    the stream without them, nothing more: no burst of cycles, no filter reset. Today the NaN
+    frame makes the loop spin (clock NaN) and two frames 5 s ahead send 250 cycles at once."""
+    import math
+
+    base = 2000.0
+    frames = [can.Message(timestamp=base + float(m.timestamp), arbitration_id=m.arbitration_id,
+                          is_extended_id=False, dlc=m.dlc, data=m.data) for m in sim.frames]
+    expected = _offline(_config("x"), frames)
+    wild = {300: math.nan, 900: 1000.0, 1500: 5.0, 1501: 5.0, 2100: -3.0}
+    sent = []
+    for k, m in enumerate(frames):
+        sent.append(m)
+        if k in wild:
+            t = math.nan if math.isnan(wild[k]) else m.timestamp + wild[k]
+            sent.append(can.Message(timestamp=t, arbitration_id=m.arbitration_id,
+                                    is_extended_id=False, dlc=m.dlc, data=m.data))
+    with Running("daemon-wild") as run:
+        for msg in sent:
+            run.peer.send(msg)
+        got = run.drain(len(expected))
+        t0 = time.monotonic()
+        extra = run.drain(10**6, timeout=0.5)  # the stream has stopped: cycles without input
+        elapsed = time.monotonic() - t0
+    assert len(got) == len(expected)
+    # ... follow the monotonic clock, at most one cycle (5 frames) a period, never a burst
+    assert len(extra) <= 5 * (elapsed / 0.004 + 3)
+    assert all(m.timestamp > expected[-1].timestamp for m in extra)
+    for a, b in zip(got, expected, strict=True):
+        assert (a.arbitration_id, a.timestamp) == (b.arbitration_id, b.timestamp)
+        if a.arbitration_id != STATUS_ID:
+            assert bytes(a.data) == bytes(b.data)
+    counters = run.summary["counters"]
+    assert counters["rejected"]["timestamp"] == len(wild)
+    assert counters["gap_resets"] == 0 and counters["time_steps"] == 0

@@ -28,7 +28,8 @@ def test_every_cycle_yields_four_corners_and_status_at_the_imu_time(bus, clean_r
 def test_startup_invalid_then_ok_and_estimates_track_truth(bus, clean_run):
     results, _ = bus.run_all(clean_run.frames)
     t, status = bus.statuses(results)
-    assert (status[t < 0.4] == CornerStatus.INVALID).all()  # not converged yet
+    # not converged yet: the covariance starts from the safe factor (≈ 0.26 s here)
+    assert (status[t < 0.2] == CornerStatus.INVALID).all()
     assert (status[t > 0.6] == CornerStatus.OK).all()
     assert results[-1].mode == Mode.NORMAL and results[0].mode == Mode.STARTUP
     est = np.array([r.wheel_vel for r in results])[t > 1.0]
@@ -268,8 +269,8 @@ def test_long_silence_resets_the_filters(bus, clean_run):
     results, proc = bus.run_all(frames + later)
     assert proc.stats["gap_resets"] == 1
     t, status = bus.statuses(results)
-    after = (t > 1.0 + shift) & (t < 1.3 + shift)
-    assert (status[after] == CornerStatus.INVALID).all()  # re-converging
+    after = (t > 1.0 + shift) & (t < 1.2 + shift)
+    assert (status[after] == CornerStatus.INVALID).all()  # re-converging (covariance: ≈ 0.26 s)
     assert (status[t > 1.6 + shift] == CornerStatus.OK).all()
 
 

@@ -144,7 +144,7 @@ def test_missing_file_unknown_suffix_and_bad_config(tmp_path, log_in, capsys):
     cfg.write_text("[checks]\nrecover_cycles = 0\n")
     assert main(["replay", str(log_in), "-o", str(tmp_path / "o.log"), "--config",
                  str(cfg)]) == 2
-    assert 'bad.toml: key "checks.recover_cycles" must be >= 1' in capsys.readouterr().err
+    assert 'bad.toml: key "checks.recover_cycles" must be in [1, ' in capsys.readouterr().err
     cfg.write_text("[checks]\nclose_after = 0.0039\n")
     assert main(["replay", str(log_in), "-o", str(tmp_path / "o.log"), "--config",
                  str(cfg)]) == 2
@@ -206,6 +206,7 @@ def test_two_process_replay_reports_bad_logs(tmp_path):
 
 
 def test_two_process_replay_config_error(tmp_path, log_in):
+    import dataclasses
     import multiprocessing
 
     from vdyn.gateway.replay import replay_parallel
@@ -213,7 +214,181 @@ def test_two_process_replay_config_error(tmp_path, log_in):
     from vdyn.config import config_from_dict
     from vdyn.errors import ConfigError
 
-    bad = config_from_dict({"checks": {"close_after": 0.0039}}, "bad.toml")
+    with pytest.raises(ConfigError, match="bad.toml"):  # refused at load time
+        config_from_dict({"checks": {"close_after": 0.0039}}, "bad.toml")
+    # a configuration made without the load-time checks: refused where the processor starts
+    good = config_from_dict({}, "bad.toml")
+    bad = dataclasses.replace(good, checks=dataclasses.replace(good.checks, close_after=0.0039))
     with pytest.raises(ConfigError, match="bad.toml"):
         replay_parallel(log_in, tmp_path / "o.log", bad)
     assert not multiprocessing.active_children()  # the reader process is gone
+
+
+# --- nothing lost: the output is never the input, never half-written; cut inputs say so ----------
+
+def _leftovers(folder):
+    return sorted(p.name for p in Path(folder).iterdir() if ".part" in p.name)
+
+
+@pytest.mark.parametrize("link", ["same", "symlink", "hardlink"])
+def test_replay_refuses_to_write_over_its_input(tmp_path, log_in, capsys, link):
+    """`vdyn replay x.log -o x.log` (or through a symbolic or hard link to it) used to truncate
+    the log it was reading; now: exit 2, a line naming both, the input untouched."""
+    src = tmp_path / "drive.log"
+    src.write_bytes(log_in.read_bytes())
+    out = {"same": src, "symlink": tmp_path / "sym.log", "hardlink": tmp_path / "hard.log"}[link]
+    if link == "symlink":
+        out.symlink_to(src)
+    elif link == "hardlink":
+        os.link(src, out)
+    for jobs in ("1", "2"):
+        assert main(["replay", str(src), "-o", str(out), "--jobs", jobs]) == 2
+        err = capsys.readouterr().err
+        assert f"the output {out} is the input {src}" in err and "Traceback" not in err
+        assert src.read_bytes() == log_in.read_bytes()
+    assert _leftovers(tmp_path) == []
+
+
+@pytest.mark.parametrize("jobs", ["1", "2"])
+def test_a_failed_replay_leaves_the_output_as_it_was(tmp_path, long_log, capsys, jobs):
+    """A log that turns out bad after 31 000 frames (25 000 output frames written, in both
+    modes; they used to be left under the output's name): exit 2, and the output's name still
+    holds what it held before (no half file, no temp file)."""
+    with long_log.open() as f:
+        lines = [next(f) for _ in range(40000)]
+    src = tmp_path / "bad_late.log"
+    src.write_text("".join(lines[:31000]) + "(1.0) can0 12G#zz\n" + "".join(lines[31000:]))
+    out = tmp_path / "out.log"
+    out.write_text("the previous result\n")
+    assert main(["replay", str(src), "-o", str(out), "--jobs", jobs]) == 2
+    assert "bad_late.log:31001: not a candump" in capsys.readouterr().err
+    assert out.read_text() == "the previous result\n" and _leftovers(tmp_path) == []
+
+
+def _long_log(path, seconds=200.0):
+    """``seconds`` of log: 10 s of the synthetic drive, repeated on a continuing clock."""
+    base = generate(10.0, seed=6).frames
+    w = open_writer(path)
+    for k in range(int(seconds / 10.0)):
+        for m in base:
+            w.on_message_received(can.Message(timestamp=m.timestamp + 10.0 * k,
+                                              arbitration_id=m.arbitration_id,
+                                              is_extended_id=False, data=m.data))
+    w.stop()
+
+
+@pytest.fixture(scope="module")
+def long_log(tmp_path_factory):
+    path = tmp_path_factory.mktemp("long") / "long.log"
+    _long_log(path)
+    return path
+
+
+@pytest.mark.parametrize("jobs, signame, code", [("1", "SIGTERM", 143), ("2", "SIGTERM", 143),
+                                                 ("1", "SIGINT", 130)])
+def test_sigterm_mid_replay_leaves_no_file(tmp_path, long_log, jobs, signame, code):
+    """A real `vdyn replay` process, SIGTERM (or Ctrl-C's SIGINT) once it has written output:
+    it exits 143 (130) with no file under the output's name and its temporary file removed (on
+    SIGTERM it used to die leaving the half-written output)."""
+    import signal
+    import time
+
+    out = tmp_path / "out.log"
+    proc = subprocess.Popen([sys.executable, "-m", "vdyn", "replay", str(long_log), "-o",
+                             str(out), "--jobs", jobs], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 300  # a safety net against a hang, not a speed limit
+        while not any(p.stat().st_size > 0 for p in tmp_path.glob(".out.log.*")):
+            assert proc.poll() is None, f"replay ended before it was stopped: {proc.stderr.read()}"
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+        proc.send_signal(getattr(signal, signame))
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == code, err
+    assert "Traceback" not in err
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+@pytest.fixture(scope="module")
+def cut_blf(tmp_path_factory):
+    """The 2 s log as a .blf (small containers), cut in half."""
+    folder = tmp_path_factory.mktemp("cut")
+    whole = folder / "whole.blf"
+    with can.BLFWriter(str(whole), max_container_size=16384) as w:
+        for m in generate(2.0, seed=2).frames:
+            w.on_message_received(m)
+    data = whole.read_bytes()
+    cut = folder / "cut.blf"
+    cut.write_bytes(data[:len(data) // 2])
+    return cut
+
+
+@pytest.mark.parametrize("jobs", ["1", "2"])
+def test_cut_blf_is_replayed_as_far_as_it_goes_and_says_so(tmp_path, cut_blf, capsys, jobs):
+    """A .blf cut in half (it used to be replayed with exit 0 and no word): replayed up to the
+    cut, one line on stderr naming the file and where it ends, exit 1; exit 0 with
+    --allow-truncated (still said)."""
+    imu = CODEC.layout("BODY_IMU").frame_id
+    read = list(can.BLFReader(str(cut_blf)))  # what python-can reads of the cut file
+    n_imu = sum(m.arbitration_id == imu for m in read)
+    assert 0 < n_imu < 500
+    out = tmp_path / "o.log"
+    assert main(["replay", str(cut_blf), "-o", str(out), "--jobs", jobs]) == 1
+    cap = capsys.readouterr()
+    err = [line for line in cap.err.splitlines() if "truncated" in line]
+    assert len(err) == 1 and f"{cut_blf}: truncated log" in err[0]
+    assert f"{len(read)} frames read, the last at t = {read[-1].timestamp:.6f} s" in err[0]
+    assert f"of {cut_blf.stat().st_size}" in err[0] and "--allow-truncated" in err[0]
+    assert f"frames in {len(read)}, out {5 * n_imu}" in cap.out
+    assert len(list(can.LogReader(str(out)))) == 5 * n_imu
+    out.unlink()
+    assert main(["replay", str(cut_blf), "-o", str(out), "--jobs", jobs,
+                 "--allow-truncated"]) == 0
+    assert "warning: " + f"{cut_blf}: truncated log" in capsys.readouterr().err
+    assert len(list(can.LogReader(str(out)))) == 5 * n_imu and _leftovers(tmp_path) == []
+
+
+def test_text_log_cut_mid_line_exits_1(tmp_path, log_in, capsys):
+    data = log_in.read_bytes()
+    cut = tmp_path / "cut.log"
+    cut.write_bytes(data[:data.index(b"\n", len(data) // 2) + 15])
+    assert main(["replay", str(cut), "-o", str(tmp_path / "o.log")]) == 1
+    assert f"{cut}: truncated log: its last line is cut" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("jobs", ["1", "2"])
+def test_config_that_disagrees_with_the_log_is_reported(tmp_path, log_in, capsys, jobs):
+    """sample_time 10 ms on a 4 ms log: one warning line naming the key, the configured and
+    the observed value (it used to run silently); none for a configuration that fits."""
+    cfg = tmp_path / "slow.toml"
+    cfg.write_text("[estimator]\nsample_time = 0.010\n")
+    assert main(["replay", str(log_in), "-o", str(tmp_path / "o.log"), "--config", str(cfg),
+                 "--jobs", jobs]) == 0
+    warnings = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+    assert len(warnings) == 1
+    assert ('key "estimator.sample_time" is 0.01 s, but the log\'s BODY_IMU period is 0.004 s'
+            in warnings[0])
+    assert main(["replay", str(log_in), "-o", str(tmp_path / "o.log"), "--jobs", jobs]) == 0
+    assert "warning" not in capsys.readouterr().err
+
+
+def test_obstacle_variant_on_a_log_without_obstacle_frames_is_reported(tmp_path, log_in, capsys):
+    """kind "srukf_xo" needs the OBSTACLE frames: a log without them is said, in one line."""
+    obstacle = CODEC.layout("OBSTACLE").frame_id
+    src = tmp_path / "no_camera.log"
+    _write(src, [m for m in read_log(log_in) if m.arbitration_id != obstacle])
+    cfg = tmp_path / "xo.toml"
+    cfg.write_text('[estimator]\nkind = "srukf_xo"\n')
+    said = {}
+    for log in (src, log_in):
+        assert main(["replay", str(log), "-o", str(tmp_path / "o.log"), "--config", str(cfg),
+                     "--jobs", "1"]) == 0
+        said[log] = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+    assert said[log_in] == [] and len(said[src]) == 1
+    assert f'{src}: key "estimator.kind" is "srukf_xo"' in said[src][0]
+    assert "no OBSTACLE frame" in said[src][0]

@@ -7,16 +7,23 @@ independent construction); the scoring against hil.metrics.r2 computed directly.
 from __future__ import annotations
 
 import subprocess
+import uuid
 
+import can
 import numpy as np
 import pytest
-from live_conftest import VDYN, child_env, free_port, start_broker
+from live_conftest import VDYN, child_env, start_broker
 from vdyn.estimator.params import CORNERS
 from vdyn.gateway.codec import Codec
+from vdyn.hil.children import free_port
 from vdyn.hil.metrics import r2
 from vdyn.hil.rig import SIGNALS, collect, percentiles, score
+from vdyn.hil.simulate import simulate
+
+from vdyn.cli import build_parser, main
 
 DT = 0.004
+CODEC = Codec()
 
 
 def _frames(n: int, base: float, skip: set[tuple[int, int]] = frozenset()):
@@ -33,9 +40,9 @@ def _frames(n: int, base: float, skip: set[tuple[int, int]] = frozenset()):
                 truth[s][k, c] = vals[key]
             if (k, c) not in skip:
                 frames.append(codec.encode(f"VDYN_{name}", vals, k % 15, t))
-        frames.append(codec.encode("VDYN_STATUS", {
-            "Mode": 1, "CycleCounter": k, "ProcTime": 100 + k, "Missing": 0, "Rejected": 0,
-            "ResetMask": 0, "SpeedFallback": 0, "Overrun": 0}, k % 15, t))
+        status = {s.name: 0 for s in codec.layout("VDYN_STATUS").signals}  # every signal
+        status.update({"Mode": 1, "CycleCounter": k, "ProcTime": 100 + k})
+        frames.append(codec.encode("VDYN_STATUS", status, k % 15, t))
     return frames, truth
 
 
@@ -125,3 +132,71 @@ def test_rig_without_a_gateway_fails_naming_the_cause(procs, tmp_path):
                           timeout=300)
     assert proc.returncode == 2
     assert "gateway" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def _config(tmp_path, body: str):
+    path = tmp_path / "rig.toml"
+    path.write_text(body)
+    return str(path)
+
+
+def _one_error_line(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "Traceback" not in "\n".join(err)
+    return err[-1]
+
+
+def test_a_bus_that_cannot_open_is_one_line_naming_it(tmp_path, capsys):
+    """SocketCAN on an interface that does not exist (on this kernel: no SocketCAN at all): one
+    line naming the interface, the channel and the cause, exit code 2 (not a traceback)."""
+    cfg = _config(tmp_path, '[can]\ninterface = "socketcan"\nchannel = "vdynnone0"\n')
+    assert main(["rig", "iso-b-20", "--config", cfg, "--duration", "0.3"]) == 2
+    line = _one_error_line(capsys)
+    assert line.startswith("vdyn rig: error: cannot open the bus")
+    assert '"socketcan"' in line and '"vdynnone0"' in line
+    assert line.split("): ", 1)[1]                      # the cause, e.g. [Errno 19] No such device
+
+
+def test_a_remote_bus_on_a_closed_port_is_one_line_naming_it(tmp_path, capsys):
+    pytest.importorskip("can_remote")
+    url = f"ws://127.0.0.1:{free_port()}/"              # nobody listens there
+    cfg = _config(tmp_path, f'[can]\ninterface = "remote"\nchannel = "{url}"\n')
+    assert main(["rig", "iso-b-20", "--config", cfg, "--duration", "0.3"]) == 2
+    line = _one_error_line(capsys)
+    assert f'"remote", channel "{url}"' in line and "refused" in line.lower()
+
+
+def test_rig_takes_the_fault_option_of_simulate(tmp_path, capsys):
+    """`vdyn rig --fault` takes the spec of `vdyn simulate --fault` (the same option) and
+    refuses an unknown target before anything is simulated or sent."""
+    specs = ["drop:FL:0.1:0.2", "crc:*:0:1:0.5"]
+    argv = [x for spec in specs for x in ("--fault", spec)]
+    rig = build_parser("rig").parse_args(["rig", "iso-b-20", *argv])
+    sim = build_parser("simulate").parse_args(["simulate", "iso-b-20", *argv])
+    assert rig.fault == sim.fault == specs
+    assert build_parser("rig").parse_args(["rig", "iso-b-20"]).fault == []
+    cfg = _config(tmp_path, '[can]\ninterface = "virtual"\nchannel = "rig-fault-test"\n')
+    assert main(["rig", "iso-b-20", "--config", cfg, "--fault", "drop:WHEEL_XX:0:1"]) == 2
+    line = _one_error_line(capsys)
+    assert '"drop:WHEEL_XX:0:1"' in line and "WHEEL_FL" in line and "BODY_IMU" in line
+
+
+def test_a_rig_fault_reaches_the_frames_the_rig_sends(tmp_path, capsys):
+    """`vdyn rig --fault drop:FL:0.1:0.2` on a python-can virtual bus, its frames received on
+    another handle of that bus: WHEEL_FL is missing exactly in the fault's window, the rest is
+    sent (no gateway answers, so the rig ends with exit code 2 naming the gateway)."""
+    channel = f"rig-{uuid.uuid4().hex}"
+    cfg = _config(tmp_path, f'[can]\ninterface = "virtual"\nchannel = "{channel}"\n'
+                  'preserve_timestamps = true\n')              # the rig's stamps, as sent
+    with can.Bus(interface="virtual", channel=channel) as rx:
+        assert main(["rig", "iso-b-20", "--config", cfg, "--duration", "0.3", "--seed", "2",
+                     "--fault", "drop:FL:0.1:0.2"]) == 2
+        got = list(iter(lambda: rx.recv(0.2), None))
+    assert "gateway" in _one_error_line(capsys)
+    clean = simulate("iso-b-20", 0.3, seed=2)            # the same run without the fault
+    assert len(got) == len(clean.frames) - 25
+    base = got[0].timestamp
+    fl = CODEC.layout("WHEEL_FL").frame_id
+    t_fl = np.array([m.timestamp - base for m in got if m.arbitration_id == fl])
+    assert t_fl.size == 76 - 25 and not np.any((t_fl >= 0.1 - 1e-6) & (t_fl < 0.2))
+    assert sum(m.arbitration_id == CODEC.layout("WHEEL_FR").frame_id for m in got) == 76

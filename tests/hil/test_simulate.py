@@ -1,5 +1,7 @@
 """simulate(): frames per the DBC and the timing contract, faults, logs and truth files."""
 
+import re
+
 import can
 import numpy as np
 import pytest
@@ -95,6 +97,37 @@ def test_fault_spec_errors():
             Fault.parse(text)
 
 
+@pytest.mark.parametrize("text, known", [
+    ("drop:WHEEL_XX:0:1", "WHEEL_FL, WHEEL_FR, WHEEL_RL, WHEEL_RR, OBSTACLE, VEHICLE_SPEED"),
+    ("crc:XL:0:1", "FL, FR, RL, RR"),
+    ("stuck:BODY_IMU.Accel:0:1", "AccelZ, RollRate, PitchRate"),
+    ("burst:FL.accel:0:1:2", "Accel, DamperDefl"),
+    ("stuck:*.Accel:0:1", "NAME.Signal"),
+    ("drop:FL.Accel:0:1", "whole frames"),
+    ("melt:FL:0:1", "drop, stuck, burst, crc, repeat, jump, late"),
+    ("burst:FL:0:1", "noise std > 0"),
+    ("late:RR:0:1", "delay > 0 s"),
+    ("crc:FL:0:1:1.5", "probability"),
+    ("jump:FL:0:1:2.5", "whole number"),
+    ("drop:FL:nan:1", "finite"),
+])
+def test_a_fault_that_would_change_nothing_is_refused_naming_the_spec(text, known):
+    """An unknown target, signal or kind, or a fault without its VALUE, used to pass and inject
+    nothing: it is refused, naming the spec and what is known."""
+    with pytest.raises(HilError, match=re.escape(known)) as err:
+        Fault.parse(text)
+    assert f'fault "{text.split(":")[0]}:' in str(err.value)
+    assert text.split(":")[1] in str(err.value)
+
+
+def test_simulate_refuses_an_unknown_fault_target_in_one_line(tmp_path, capsys):
+    assert main(["simulate", "sweep", "--duration", "0.2", "-o", str(tmp_path / "x.log"),
+                 "--fault", "drop:WHEEL_XX:0:1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith('vdyn simulate: error: fault "drop:WHEEL_XX:0:1": unknown target')
+    assert not (tmp_path / "x.log").exists()
+
+
 @pytest.mark.parametrize("suffix", [".asc", ".blf", ".log"])
 def test_log_round_trip_keeps_one_clock(tmp_path, run, suffix):
     path = tmp_path / f"run{suffix}"
@@ -153,3 +186,32 @@ def test_imu_lever_arm_signs_reconstruct_the_corner_accelerations():
         e_plain = np.std(plain[50:-50, c] - corner_acc[50:-50, c])
         e_lever = np.std(lever[50:-50, c] - corner_acc[50:-50, c])
         assert e_lever < 0.5 * e_plain, (c, e_lever, e_plain)
+
+
+def _frames_of(path):
+    return [(m.timestamp, m.arbitration_id, m.is_extended_id, m.dlc, bytes(m.data))
+            for m in can.LogReader(str(path))]
+
+
+def test_csv_log_reads_back_as_the_same_run_in_every_reader(tmp_path):
+    """`vdyn simulate -o run.csv` writes plain float stamps (not "np.float64(0.0)"): python-can's
+    LogReader and vdyn's read_log read the same frames as from the .log and .blf of the run."""
+    from vdyn.gateway.logio import read_log
+
+    paths = {s: tmp_path / f"run{s}" for s in (".csv", ".log", ".blf")}
+    for path in paths.values():
+        assert main(["simulate", "iso-b-20", "--duration", "0.3", "--seed", "3",
+                     "-o", str(path)]) == 0
+    header, first = paths[".csv"].read_text().splitlines()[:2]
+    assert first.split(",")[0] == "0.0"
+    csv = _frames_of(paths[".csv"])
+    assert len(csv) == 76 * 5 + 16               # 76 cycles of IMU + 4 wheels, 16 speed frames
+    assert [m[1:] for m in csv] == [m[1:] for m in _frames_of(paths[".log"])]
+    for suffix in (".log", ".blf"):
+        other = _frames_of(paths[suffix])
+        assert [m[1:] for m in other] == [m[1:] for m in csv], suffix
+        np.testing.assert_allclose([m[0] for m in other], [m[0] for m in csv], atol=2e-6)
+    ours = [(m.timestamp, m.arbitration_id, m.is_extended_id, m.dlc, bytes(m.data))
+            for m in read_log(paths[".csv"])]
+    assert ours == csv
+    assert all(type(m.timestamp) is float for m in simulate("sweep", 0.2, seed=1).frames)

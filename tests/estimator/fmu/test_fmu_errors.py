@@ -139,7 +139,9 @@ def test_binary_for_another_platform_only(fmu2: Path, tmp_path: Path) -> None:
 
 def test_too_many_damper_points(fmu2: Path) -> None:
     v = tuple(float(k) for k in range(40))
-    p = VehicleParams(damper_velocity=v, damper_force=v)
+    p = VehicleParams()
+    for key in ("damper_velocity", "damper_force"):  # past the config's own check (2..32)
+        object.__setattr__(p, key, v)
     with pytest.raises(FmuError, match="40 points, the FMU at most 32"):
         FmuModel(open_fmu(fmu2), p)
 
