@@ -11,7 +11,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: test hil demo venv clean bench eval lint wheel-smoke fuzz
+.PHONY: test hil demo venv clean bench eval lint wheel-smoke fuzz soak
 
 venv: $(STAMP)
 
@@ -49,3 +49,7 @@ fuzz: $(STAMP)
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache
+
+# the live lab for an hour: one gateway, the rig in 5-minute segments; RSS, missed cycles, latency
+soak: $(STAMP)
+	$(PY) -m vdyn.hil.soak --duration 3600 --segment 300 --json

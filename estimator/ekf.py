@@ -8,7 +8,16 @@ friction is neglected; the Jacobians of the remaining model are analytic
 Fictitious input. With z_d = i_wb (x_b - x_w) (eq. 11), the damper speed (compression
 positive) is v_d = i_wb (xd_w - xd_b) ~ -dz_d/dt (neglecting di_wb/dt (x_b - x_w), second
 order). The rate is the finite difference of successive z_d measurements, over the time since
-the last valid one; it is held while z_d is missing. Then u = F_d,map(v_d) and F_d = i_wb(x) u.
+the last valid one. Then u = F_d,map(v_d) and F_d = i_wb(x) u. A step without z_d takes v_d
+from the state estimate instead (a held rate is off by the damper speed's change in one sample:
+≈ 1 spread of u on a random road).
+
+The body acceleration is used only together with z_d. Its model, (F_s + i_wb u)/m_b, carries
+the errors of the fictitious input and of the neglected friction, which R(xdd_b) does not
+cover; with z_d they are harmless (z_d pins the deflection), without it the update puts them
+into the deflection and the heave that no measurement sees (x_b, x_w, x_g together, anchored
+only by beta v). One lost wheel frame then moved the body velocity for > 100 ms: with 1 % of
+wheel frames lost, 72 % of its spread (RMS against the clean run), 11 % without xdd_b.
 
 References
 ----------
@@ -27,7 +36,8 @@ from vdyn.estimator.srukf import N_X, initial_factor
 
 
 class DamperInput:
-    """u = F_d,map(-dz_d/dt) from successive z_d measurements (held when z_d is missing)."""
+    """u = F_d,map(-dz_d/dt) from successive z_d measurements; without z_d, F_d,map of the
+    damper speed of the state estimate ``x`` (the last rate when no ``x`` is given)."""
 
     def __init__(self, params: VehicleParams, sample_time: float) -> None:
         self.params = params
@@ -39,8 +49,9 @@ class DamperInput:
         self.age = 0  # steps since the last valid z_d; 0 = none seen yet
         self.rate = 0.0  # dz_d/dt, m/s
 
-    def update(self, z_d: float, valid: bool) -> float:
-        """Advance one sample; returns u, N."""
+    def update(self, z_d: float, valid: bool, x: Array | None = None) -> float:
+        """Advance one sample; returns u, N. ``x``: the state estimate, used when z_d is not
+        valid (the rate stays that of the last two valid samples)."""
         if valid:
             if self.age > 0:
                 self.rate = (z_d - self.z_last) / (self.age * self.sample_time)
@@ -48,7 +59,17 @@ class DamperInput:
             self.age = 1
         elif self.age > 0:
             self.age += 1
-        return float(qc.damper_map(-self.rate, self.params))
+        if valid or x is None:
+            return float(qc.damper_map(-self.rate, self.params))
+        i_wb = qc.transmission_ratio(x, self.params)
+        return float(qc.damper_map(i_wb * (x[qc.XD_W] - x[qc.XD_B]), self.params))
+
+
+def used_measurements(valid: Array) -> Array:
+    """The rows the EKF updates with: the valid ones, xdd_b only together with z_d."""
+    used = np.array(valid, dtype=bool)
+    used[qc.Y_ACC_B] &= used[qc.Y_Z_D]
+    return used
 
 
 class LinearisedUpdate:
@@ -126,10 +147,12 @@ class EKF(LinearisedUpdate):
     -----
     One step with inputs v, xd_o and the valid subset of y::
 
-        1. u       = F_d,map(-(z_d,k - z_d,k-1) / T_s)            (fictitious input)
+        1. u       = F_d,map(-(z_d,k - z_d,k-1) / T_s)            (fictitious input;
+                     without z_d: F_d,map(i_wb(x) (xd_w - xd_b)) of the estimate)
         2. x^-     = RK4(f, x, u, v, xd_o, T_s),  Phi = d x^- / d x (Jacobian of the RK4 step)
         3. P^-     = Phi P Phi^T + Q
-        4. H       = dh/dx (x^-, u)[valid],  S = H P^- H^T + Lambda R  (eq. 11)
+        4. H       = dh/dx (x^-, u)[used],  S = H P^- H^T + Lambda R   (eq. 11; used = valid,
+                     xdd_b only with z_d: :func:`used_measurements`)
         5. K       = P^- H^T S^-1                                    (Cholesky solve)
         6. x       = x^- + K (y - h(x^-, u))
         7. P       = (I - K H) P^- (I - K H)^T + K Lambda R K^T      (Joseph form)
@@ -173,10 +196,11 @@ class EKF(LinearisedUpdate):
                 h_ekf(self.x, self.u, v, xd_o, self.params))
 
     def step(self, y: Array, valid: Array, v: float, xd_o: float = 0.0) -> float:
-        """Fictitious input from z_d, predict, update; returns the NIS."""
-        self.u = self.damper.update(float(y[qc.Y_Z_D]), bool(valid[qc.Y_Z_D]))
+        """Fictitious input from z_d (or the estimate), predict, update with the used rows;
+        returns the NIS."""
+        self.u = self.damper.update(float(y[qc.Y_Z_D]), bool(valid[qc.Y_Z_D]), self.x)
         self.predict(v, xd_o)
-        return self.update(y, valid, v, xd_o)
+        return self.update(y, used_measurements(valid), v, xd_o)
 
 
-__all__ = ["EKF", "DamperInput", "LinearisedUpdate"]
+__all__ = ["EKF", "DamperInput", "LinearisedUpdate", "used_measurements"]

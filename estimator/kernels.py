@@ -101,8 +101,9 @@ W_EKF_GAIN = W_EKF_HP + N_GAIN  # (NX, 3) K
 W_EKF_HPH = W_EKF_GAIN + N_GAIN  # (3,) diag H P H'
 W_EKF_SPREAD = W_EKF_HPH + N_Y  # (3,) s_k of the adaptive R
 W_EKF_SPREAD0 = W_EKF_SPREAD + N_Y  # (3,) s0_k of the fault monitor (without Q)
+W_EKF_USED = W_EKF_SPREAD0 + N_Y  # (3,) 1.0 for the rows used (ekf.used_measurements)
 N_P_CHOL = NX * NX  # (NX, NX) Cholesky factor of the EKF's P (the health check)
-W_P_CHOL = max(W_SPREAD0, W_EKF_SPREAD0) + N_Y
+W_P_CHOL = max(W_SPREAD0, W_EKF_USED) + N_Y
 N_WORK = W_P_CHOL + N_P_CHOL
 
 
@@ -666,9 +667,11 @@ def _ekf_predict(x, P, aux, y, valid, v, xdo, m, C, I, work):
             aux[2] = (y[2] - aux[0]) / (aux[1] * dt)
         aux[0] = y[2]
         aux[1] = 1.0
-    elif aux[1] > 0:
-        aux[1] += 1.0
-    u = _damper_map(-aux[2], m)
+        u = _damper_map(-aux[2], m)
+    else:  # without z_d: the damper speed of the estimate (ekf.DamperInput.update)
+        if aux[1] > 0:
+            aux[1] += 1.0
+        u = _damper_map((m[P_IA] + m[P_IB] * (x[2] - x[0])) * (x[3] - x[1]), m)
     _rk4_jac(x, u, v, xdo, m, dt, I[I_SUB], Phi, w)  # 2.
     for i in range(NX):  # 3. P = Phi P Phi' + Q
         for j in range(NX):
@@ -687,8 +690,8 @@ def _ekf_predict(x, P, aux, y, valid, v, xdo, m, C, I, work):
 
 @njit(cache=True, error_model="numpy")
 def _ekf_linearise(x, u, aux, y, valid, v, xdo, m, C, work):
-    """Step 4: H, nu and diag lambda R of the valid rows into the work buffer; returns their
-    number."""
+    """Step 4: H, nu and diag lambda R of the rows ``valid`` marks (the used ones) into the work
+    buffer; returns their number."""
     w = work[W_EKF_MATS:W_EKF_MATS + N_EKF_MATS].reshape((12, NX, NX))
     T, Hm = w[9], w[10, 0:3]
     f, nu = work[W_EKF_F:W_EKF_F + NX], work[W_EKF_NU:W_EKF_NU + N_Y]
@@ -774,7 +777,10 @@ def _matmul(A, B, out, n, k, p):
 def _ekf_corner(x, P, aux, y, valid, v, xdo, m, C, I, work):
     """One EKF step of a corner in place; returns (nis, dof, ok)."""
     u = _ekf_predict(x, P, aux, y, valid, v, xdo, m, C, I, work)
-    mv = _ekf_linearise(x, u, aux, y, valid, v, xdo, m, C, work)
+    used = work[W_EKF_USED:W_EKF_USED + N_Y]  # xdd_b only together with z_d
+    for k in range(3):
+        used[k] = 1.0 if valid[k] and (k != 0 or valid[2]) else 0.0
+    mv = _ekf_linearise(x, u, aux, y, used, v, xdo, m, C, work)
     if mv == 0:
         return 0.0, 0, True
     nis, ok = _ekf_correct(x, P, mv, work)
@@ -785,14 +791,14 @@ def _ekf_corner(x, P, aux, y, valid, v, xdo, m, C, I, work):
         s0 = work[W_EKF_SPREAD0:W_EKF_SPREAD0 + N_Y]
         c = 0
         for k in range(3):
-            if valid[k]:
+            if used[k] != 0.0:
                 s[c] = hph[c] + C[C_SQR + k] ** 2
                 t = 0.0
                 for j in range(NX):
                     t += Hm[c, j] * Hm[c, j] * C[C_SQQ + j] ** 2
                 s0[c] = s[c] - t
                 c += 1
-        _adapt_observe(aux, valid, nu, s, s0, C)
+        _adapt_observe(aux, used, nu, s, s0, C)
     return nis, mv, ok
 
 

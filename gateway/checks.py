@@ -20,9 +20,20 @@ Per frame, in this order (the first failure decides the :class:`FrameStatus`):
    even where its counter fits (a flood of one captured frame). The first frame (at start or
    after ``timeout_factor`` cycle times of silence) is ``INITIAL``: its counter is latched, its
    data not used;
-5. hysteresis (after opendbc's ``MessageState``/``MAX_BAD_COUNTER``): each broken frame (format,
-   DLC, CRC, counter 15) adds one (up to ``max_bad_frames``), each good one removes one; frames
-   off the accepted sequence do not count (they may be another sender's, see 4); reaching
+4b. second sender: E2E cannot tell a forged frame whose counter fits from the genuine one, but
+   the conflict it leaves can be seen: a frame with the accepted counter and another payload
+   (two senders of one counter), a frame one or two counters behind the accepted sequence (the
+   sequence ran ahead of a sender: the frame that moved it may be forged), or two in-sequence
+   frames for one cycle (:mod:`vdyn.gateway.cycle`, :meth:`MessageChecker.contest`). Then the
+   message is **contested** for :data:`CONTEST_HOLD` cycle times after the last such evidence:
+   its frames still move the accepted sequence (so the genuine sequence is kept and nothing
+   stays stuck after the attack) but are ``CONTESTED``, their data not used; the cycle assembler
+   drops the message's frame already bound to the open cycle too. An identical copy of the
+   last accepted frame is no evidence (a duplicating gateway: harmless);
+5. hysteresis (after opendbc's ``MessageState``/``MAX_BAD_COUNTER``): each broken frame (DLC,
+   CRC, counter 15) adds one (up to ``max_bad_frames``), each good one removes one; frames
+   off the accepted sequence do not count (they may be another sender's, see 4), nor do frames
+   of a wrong format (RTR, error, FD, the other identifier length: another node's); reaching
    ``max_bad_frames`` makes the message unhealthy, and it stays so (good frames are
    ``UNHEALTHY``, not used) until the count is back at 0, so a flapping sender does not flap
    the estimate;
@@ -66,6 +77,9 @@ MAX_CANDIDATES = 4
 #: payloads refused as off-sequence that are remembered, each for ``timeout`` after it was last
 #: refused, and refused again (``repeated``) even where their counter fits the sequence
 REFUSED_MEMORY = 32
+#: a message is contested (its frames' data not used) this many of its cycle times after the
+#: last evidence of a second sender (step 4b)
+CONTEST_HOLD = 3.0
 
 
 class FrameStatus(IntEnum):
@@ -80,6 +94,7 @@ class FrameStatus(IntEnum):
     WRONG_DLC = 6
     WRONG_FORMAT = 7   # remote/error/FD frame or wrong identifier type
     UNHEALTHY = 8      # frame fine, message over the bad-frame hysteresis
+    CONTESTED = 9      # frame fine, but the message shows a second sender: data not used
 
 
 #: cause names of the frame rejections in the counters (``stats["rejected"]``); a signal out of
@@ -92,6 +107,7 @@ FRAME_CAUSE = {
     FrameStatus.WRONG_DLC: "dlc",
     FrameStatus.WRONG_FORMAT: "format",
     FrameStatus.UNHEALTHY: "hysteresis",
+    FrameStatus.CONTESTED: "contested",
 }
 
 
@@ -121,7 +137,8 @@ class MessageChecker:
                  "last_seen",
                  "last_used", "values", "signal_ok", "_decode", "_ranges", "_moving_idx",
                  "_decode_check", "_candidates", "resyncs", "_refused", "_refused_last",
-                 "_last_raw", "_same")
+                 "_last_raw", "_same", "_last_data", "contested_until", "hold",
+                 "contests", "behind")
 
     def __init__(self, layout: MessageLayout, codec: Codec, config: ChecksConfig,
                  counts: Counter) -> None:
@@ -130,6 +147,11 @@ class MessageChecker:
         self.length = layout.length
         self.extended = layout.is_extended
         self.timeout = config.timeout_factor * layout.cycle_time
+        self.hold = CONTEST_HOLD * layout.cycle_time
+        self.behind = COUNTER_MODULO - config.max_delta_counter  # deltas "just behind"
+        self.contested_until = -math.inf  # data not used up to here (step 4b)
+        self.contests = 0  # pieces of evidence of a second sender
+        self._last_data = b""  # payload of the last frame that moved the accepted sequence
         self.max_delta = config.max_delta_counter
         self.max_bad = config.max_bad_frames
         self.stuck_frames = config.stuck_frames
@@ -160,6 +182,7 @@ class MessageChecker:
         self.last_counter = None
         self._candidates.clear()
         self._refused.clear()  # the same frames may come again (the same log twice)
+        self.contested_until = -math.inf
         self.last_seen = float("-inf")
         self.last_used = float("-inf")
 
@@ -190,7 +213,7 @@ class MessageChecker:
         data = msg.data
         if (msg.is_remote_frame or msg.is_error_frame or msg.is_fd
                 or msg.is_extended_id != self.extended):
-            return self._reject(FrameStatus.WRONG_FORMAT, True)
+            return self._reject(FrameStatus.WRONG_FORMAT, False)  # another node's frame
         if len(data) != self.length or msg.dlc != self.length:
             return self._reject(FrameStatus.WRONG_DLC, True)
         lost = t - self.last_seen > self.timeout
@@ -210,17 +233,23 @@ class MessageChecker:
         last = self.last_counter
         if last is None or lost:  # start, or silent longer than the timeout: start over
             self.last_counter = counter
+            self._last_data = data  # (the frame's own buffer: frames are not reused)
             self._candidates.clear()
             return self._reject(FrameStatus.INITIAL, False)
         delta = (counter - last) % COUNTER_MODULO
         if delta == 0:  # not fresh; the accepted sequence stays as it is
+            if data != self._last_data:  # the same counter, other data: two senders
+                self.contest(t)
             return self._refuse(data, t, FrameStatus.REPEATED)
         if delta > self.max_delta:  # off the sequence: rejected by itself, unless confirmed
+            if delta >= self.behind:  # the accepted sequence ran ahead of a sender: forged?
+                self.contest(t)
             if not self._confirms(counter):
                 return self._refuse(data, t, FrameStatus.WRONG_SEQUENCE)
         elif self._candidates:
             self._candidates.clear()  # the accepted sender is alive: no restart
         self.last_counter = counter
+        self._last_data = data
         if self.bad:
             self.bad -= 1
             if self.unhealthy:
@@ -228,6 +257,8 @@ class MessageChecker:
                     return self._reject(FrameStatus.UNHEALTHY, False)
                 self.unhealthy = False
         self.last_used = t
+        if t <= self.contested_until:  # a second sender shown: the data may be its (4b)
+            return self._reject(FrameStatus.CONTESTED, False)
         values, ok = self._decode_check(int.from_bytes(data, "little"))
         self.values = values
         if self._moving_idx:
@@ -236,6 +267,15 @@ class MessageChecker:
             self._count_signals(values, ok)
         self.signal_ok = ok
         return FrameStatus.OK if delta == 1 else FrameStatus.OK_SOME_LOST
+
+    def contest(self, t: float) -> None:
+        """Evidence of a second sender at ``t`` (step 4b): data unused for ``hold``."""
+        self.contests += 1
+        self.contested_until = t + self.hold
+
+    def contested(self, t: float) -> bool:
+        """Evidence of a second sender within ``hold`` before ``t``."""
+        return t <= self.contested_until
 
     def _refuse(self, data, t: float, status: FrameStatus) -> FrameStatus:
         """An off-sequence frame: rejected by itself (not a bad frame of the sender: it may be
@@ -293,4 +333,5 @@ class MessageChecker:
                 self.counts["range" if not lo <= values[k] <= hi else "stuck"] += 1
 
 
-__all__ = ["FrameStatus", "MessageChecker", "FRAME_CAUSE", "MOVING_SIGNALS", "RESYNC_FRAMES"]
+__all__ = ["FrameStatus", "MessageChecker", "FRAME_CAUSE", "MOVING_SIGNALS", "RESYNC_FRAMES",
+           "CONTEST_HOLD"]

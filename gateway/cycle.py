@@ -10,8 +10,11 @@ How a cycle is formed (docs/bus.md; times are frame timestamps, P = ``sample_tim
    less than P/2 after the last cycle is a rate violation (cause ``rate``), not a new cycle.
 2. **Binding.** A wheel (or obstacle) frame that passes its checks binds to the open cycle.
    Frames that come while no cycle is open wait (one per message, the newest) and bind to the
-   next cycle if they are at most ``bind_early`` older than its IMU; a second frame of the same
-   message in one cycle replaces the first (the newest data wins: a 10x flood cannot queue up).
+   next cycle if they are at most ``bind_early`` older than its IMU. A second frame of the same
+   message in its counter sequence for one cycle (used, or contested) is more than its sender
+   sends: one of the two is another sender's, and E2E cannot tell which, so **neither** is used
+   (counted as ``superseded``) and the message is contested (checks step 4b); when a message
+   becomes contested, its frame already bound to the open cycle or waiting is dropped too.
 3. **Closing.** A cycle closes as soon as it holds every expected message (the IMU and the
    wheels and obstacle that are not timed out), else at t_k + ``close_after``, else when the
    next IMU arrives, whichever comes first. A frame that arrives after its cycle closed is
@@ -29,8 +32,9 @@ Time only moves forward: a frame stamped before the latest time seen is handled 
 
 5. **A frame's timestamp is data, not a clock.** A stamp that is not a finite number below
    :data:`MAX_STAMP` is rejected at once (cause ``timestamp``). A frame stamped more than
-   ``jump`` = ``sample_time + imu_grace`` away from the stream's time (ahead or behind; the
-   stream's time is that of the last accepted frame, or the caller's ``now``) is **held**, and
+   ``jump`` = ``sample_time + imu_grace`` away from the stream's time (behind the newest stamp
+   taken, or ahead of it and of the caller's ``now``: live, frames delayed by a stall of the
+   input come behind ``now`` and are late, rule 3, not a step) is **held**, and
    time does not move while frames are held. It is judged by the frames after it: a frame back
    within ``jump`` of the stream's time shows it was a lone bad stamp -- the held frames are
    dropped (cause ``timestamp``) and the stream goes on as if they had not come; a frame that
@@ -81,7 +85,7 @@ _NO_CRC = (FrameStatus.WRONG_FORMAT, FrameStatus.WRONG_DLC, FrameStatus.WRONG_CR
 #: off the message's accepted counter sequence: maybe another sender's (checks.py, step 4)
 _OFF_SEQUENCE = (FrameStatus.REPEATED, FrameStatus.WRONG_SEQUENCE)
 #: checked, counted, flagged in Rejected; opens, closes and binds nothing (rule 6)
-_INERT = (*_NO_CRC, *_OFF_SEQUENCE)
+_INERT = (*_NO_CRC, *_OFF_SEQUENCE, FrameStatus.CONTESTED)
 #: frames that must agree before a step of the stream's time is believed (rule 5)
 CONFIRM_FRAMES = 3
 #: the largest timestamp taken as a time, s (year 2286 on the Unix clock; beyond, the 4 ms grid
@@ -98,6 +102,7 @@ class Cycle:
     data: list = field(default_factory=lambda: [None] * 7)
     rejected: int = 0  # bit i: a frame of input i was rejected while this cycle was open
     received: int = 0  # bit i: a frame of input i arrived (used or not)
+    fresh: int = 0  # bit i: a frame of input i in its counter sequence came (used or contested)
     # set when the cycle closes:
     timed_out: int = 0  # bit i: input i had no usable frame for its timeout at t
     imu_silent: bool = False  # no BODY_IMU frame at all for its timeout
@@ -137,11 +142,13 @@ class Assembler:
         self.last_t: float | None = None  # timestamp of the last cycle opened
         self.pending: list = [None] * 7  # (t, values, ok) waiting for the next cycle
         self.pending_rejected = 0
+        self.pending_fresh = 0  # Cycle.fresh of the frames waiting
         self.pending_seen = [-math.inf] * 7  # arrival of the newest pending frame, per input
         self.speed = (math.nan, -math.inf)  # (m/s, time) of the newest used speed
         self.gap_reset = False  # set when a silence longer than max_gap passed
         self.held: list[can.Message] = []  # frames far off the stream's time (rule 5)
         self.jump = sample_time + checks.imu_grace  # beyond: a step, to be confirmed (rule 5)
+        self.stream = -math.inf  # the newest stamp of the frames taken (rule 5; not ``now``)
         self.horizon = math.inf  # cycles without IMU open up to here at most (rule 7)
         self._due = math.inf
         self.stats = Counter()
@@ -212,10 +219,15 @@ class Assembler:
         """Check one frame and bind it; returns the cycles this closed (with ``advance``).
         A frame far off the stream's time is held until the frames after it tell (rule 5)."""
         t = msg.timestamp
-        clock = self.clock
-        if not self.held and clock - self.jump <= t <= clock + self.jump:
+        if not self.held and self.stream - self.jump <= t <= self._ahead():
             return self._feed(msg)  # the common case (NaN compares False)
         return self._judge(msg)
+
+    def _ahead(self) -> float:
+        """The latest plausible stamp (rule 5): ``jump`` past the frames' own time, or past the
+        caller's ``now`` when that is later (the live service after a stall of its input: the
+        frames that come then are late, not a step; they cost their samples, rule 3)."""
+        return max(self.stream, self.clock) + self.jump
 
     def _judge(self, msg: can.Message) -> list[Cycle]:
         """Rule 5 for a frame off the stream's time or while frames are held."""
@@ -224,8 +236,7 @@ class Assembler:
             self.counts["timestamp"] += 1
             return []
         held = self.held
-        clock = self.clock
-        near = clock == -math.inf or abs(t - clock) <= self.jump  # (the first frame is taken)
+        near = self.stream == -math.inf or self.stream - self.jump <= t <= self._ahead()
         if held:
             last = held[-1].timestamp
             if not near and last - self.jump <= t <= last + self.cfg.max_gap:
@@ -241,7 +252,7 @@ class Assembler:
     def _step(self) -> list[Cycle]:
         """The held frames are confirmed: follow the step (back: start over), feed them."""
         held, self.held = self.held, []
-        if held[0].timestamp < self.clock - self.jump:
+        if held[0].timestamp < self.stream - self.jump:
             self._restart()
         out: list[Cycle] = []
         for msg in held:
@@ -253,11 +264,12 @@ class Assembler:
         self.stats["time_steps"] += 1
         for checker in self.by_index:
             checker.restart()
-        self.clock = self.last_frame = -math.inf
+        self.clock = self.last_frame = self.stream = -math.inf
         self.open = None
         self.last_t = None
         self.pending = [None] * 7
         self.pending_rejected = 0
+        self.pending_fresh = 0
         self.pending_seen = [-math.inf] * 7
         self.speed = (math.nan, -math.inf)
         self.gap_reset = True
@@ -265,6 +277,8 @@ class Assembler:
 
     def _feed(self, msg: can.Message) -> list[Cycle]:
         t = msg.timestamp
+        if t > self.stream:
+            self.stream = t
         if t > self.clock:
             if t >= self._due or t > self.last_frame + self.cfg.max_gap:
                 out = self.advance(t)
@@ -286,11 +300,16 @@ class Assembler:
             return out
         i, checker = entry
         status = checker.check(msg, t)
+        if t <= checker.contested_until:  # a second sender: nothing of it in this cycle
+            self._distrust(i)
         if status in _INERT:  # counted and flagged; opens, closes and binds nothing (rule 6)
+            fresh = (status is FrameStatus.CONTESTED) << i  # (its sender's frame of the cycle)
             if self.open is not None:
                 self.open.rejected |= 1 << i
+                self.open.fresh |= fresh
             else:
                 self.pending_rejected |= 1 << i
+                self.pending_fresh |= fresh
             return out
         self.last_frame = t
         if self.last_t is None and self.open is None:
@@ -314,6 +333,21 @@ class Assembler:
         if self.open is not None and self._complete():
             out.append(self._close())
         return out
+
+    def _distrust(self, i: int) -> None:
+        """Input i shows a second sender (checks step 4b): a frame of it already bound to the
+        open cycle or waiting for the next may be the other sender's, so neither is used."""
+        cyc = self.open
+        if cyc is not None:
+            if cyc.data[i] is not None:
+                cyc.data[i] = None
+                self.stats["distrusted"] += 1
+            cyc.rejected |= 1 << i
+        else:
+            self.pending_rejected |= 1 << i
+        if self.pending[i] is not None:
+            self.pending[i] = None
+            self.stats["distrusted"] += 1
 
     def _imu(self, t: float, checker: MessageChecker, used: bool) -> list[Cycle]:
         out: list[Cycle] = []
@@ -347,20 +381,30 @@ class Assembler:
         cyc = self.open
         if cyc is None:
             self.pending_seen[i] = t
-            if not used:
-                self.pending_rejected |= 1 << i
+            if used and self.pending_fresh >> i & 1:
+                self._two_frames(i, t, checker)
+            elif used:
+                self.pending[i] = (t, checker.values, checker.signal_ok)
+                self.pending_fresh |= 1 << i
                 return
-            if self.pending[i] is not None:
-                self.stats["superseded"] += 1
-            self.pending[i] = (t, checker.values, checker.signal_ok)
+            self.pending_rejected |= 1 << i
             return
         cyc.received |= 1 << i
-        if not used:
-            cyc.rejected |= 1 << i
+        if used and cyc.fresh >> i & 1:
+            self._two_frames(i, t, checker)
+        elif used:
+            cyc.data[i] = (checker.values, checker.signal_ok)
+            cyc.fresh |= 1 << i
             return
-        if cyc.data[i] is not None:
-            self.stats["superseded"] += 1
-        cyc.data[i] = (checker.values, checker.signal_ok)
+        cyc.rejected |= 1 << i
+
+    def _two_frames(self, i: int, t: float, checker: MessageChecker) -> None:
+        """Two used frames of input i for one cycle (rule 2): more than its sender sends, so one
+        is another sender's; which, the counters cannot tell: neither is used, and the message
+        is contested (checks step 4b)."""
+        self.stats["superseded"] += 1
+        checker.contest(t)
+        self._distrust(i)
 
     # --- cycle bookkeeping ------------------------------------------------------------------
 
@@ -368,9 +412,11 @@ class Assembler:
         cyc = Cycle(t, synthetic)
         cyc.rejected = self.pending_rejected
         since = t - self.cfg.bind_early
+        fresh = self.pending_fresh
         for i, seen in enumerate(self.pending_seen):
             if seen >= since:
                 cyc.received |= 1 << i
+                cyc.fresh |= fresh & 1 << i
             p = self.pending[i]
             if p is None:
                 continue
@@ -381,6 +427,7 @@ class Assembler:
         self.pending = [None] * 7
         self.pending_seen = [-math.inf] * 7
         self.pending_rejected = 0
+        self.pending_fresh = 0
         self.open = cyc
         self.last_t = t
         self._update_due()

@@ -60,9 +60,14 @@ def test_damper_input_finite_difference_and_hold():
     assert d.update(0.010, True) == 0.0  # no history yet
     u = d.update(0.0096, True)  # dz_d/dt = -0.1 m/s -> compression 0.1 m/s
     assert u == pytest.approx(float(qc.damper_map(0.1, p)))
-    assert d.update(np.nan, False) == u  # missing: held
+    assert d.update(np.nan, False) == u  # missing, no state given: held
     u2 = d.update(0.0092, True)  # 0.4 mm over two samples: 0.05 m/s compression
     assert u2 == pytest.approx(float(qc.damper_map(0.05, p)))
+    x = np.array([0.01, -0.2, 0.0, 0.3, 0.0])  # missing: the estimate's damper speed
+    i_wb = p.transmission_ratio - p.transmission_slope * 0.01
+    assert d.update(np.nan, False, x) == pytest.approx(float(qc.damper_map(i_wb * 0.5, p)))
+    u3 = d.update(0.0086, True)  # the rate spans the gap: 0.6 mm over two samples
+    assert u3 == pytest.approx(float(qc.damper_map(0.075, p)))
 
 
 def test_ekf_on_linear_model_equals_kalman_filter(corner_run):
@@ -102,7 +107,9 @@ def test_ekf_on_linear_model_equals_kalman_filter(corner_run):
 
 def test_ekf_measurement_subsets_equal_reduced_kalman_update(corner_run):
     """Random subsets of the measurements: filterpy's KF update with the rows of H and R of
-    the valid measurements (and predict only when none is valid)."""
+    the used measurements (the valid ones, xdd_b only together with z_d; predict only when
+    none is used); without z_d the damper input is the map at the damper speed of filterpy's
+    own estimate."""
     _, Y, _, R = corner_run
     cfg = EstimatorConfig(kind="ekf")
     dt, v = cfg.sample_time, 20.0
@@ -126,8 +133,10 @@ def test_ekf_measurement_subsets_equal_reduced_kalman_update(corner_run):
     rng = np.random.default_rng(7)
     for y, o in zip(Y[:300], R[:300], strict=False):
         valid = rng.random(3) < 0.6
-        idx = np.flatnonzero(valid)
+        idx = np.flatnonzero(valid & np.array([valid[2], True, True]))
         u = oracle_input.update(y[2], bool(valid[2]))
+        if not valid[2]:
+            u = float(qc.damper_map(P_LIN.transmission_ratio * (kf.x[3] - kf.x[1]), P_LIN))
         f.step(np.where(valid, y, np.nan), valid, v, o)
         kf.predict(u=np.array([u, o]))
         if idx.size:

@@ -4,7 +4,7 @@ from collections import Counter
 
 import can
 import pytest
-from vdyn.gateway.checks import RESYNC_FRAMES, FrameStatus, MessageChecker
+from vdyn.gateway.checks import CONTEST_HOLD, RESYNC_FRAMES, FrameStatus, MessageChecker
 from vdyn.gateway.codec import Codec
 
 from vdyn.config import ChecksConfig
@@ -37,10 +37,60 @@ def test_sequence_initial_ok_wrap_and_lost_frames():
 
 
 def test_repeated_counter_is_not_fresh():
+    """The same frame again (a duplicating gateway) is REPEATED and no evidence of anything."""
     chk, counts = checker()
-    got = feed(chk, [1, 2, 2, 3])
-    assert got[2] == FrameStatus.REPEATED and got[3] == FrameStatus.OK
-    assert counts["repeated"] == 1
+    feed(chk, [1])
+    assert chk.check(frame(2, 0.004), 0.004) == FrameStatus.OK
+    assert chk.check(frame(2, 0.0041), 0.0041) == FrameStatus.REPEATED
+    assert chk.check(frame(3, 0.008), 0.008) == FrameStatus.OK
+    assert counts["repeated"] == 1 and chk.contests == 0
+
+
+def test_the_same_counter_with_other_data_contests_the_message():
+    """Two payloads with one counter: two senders, and E2E cannot tell which frame was the
+    genuine one. The message is contested for CONTEST_HOLD cycle times after the evidence: its
+    frames move the sequence on but are CONTESTED (data not used); then OK again. (Before: the
+    other payload was only REPEATED and the frames around it used.)"""
+    chk, counts = checker()
+    feed(chk, [1, 2])
+    assert chk.check(frame(2, 0.0045, accel=9.0), 0.0045) == FrameStatus.REPEATED
+    assert chk.contested(0.0045) and chk.contests == 1
+    hold = CONTEST_HOLD * WHEEL.cycle_time
+    times = ((3, 0.008), (4, 0.012), (5, 0.0045 + hold + 1e-4))
+    got = [chk.check(frame(c, t), t) for c, t in times]
+    assert got == [FrameStatus.CONTESTED, FrameStatus.CONTESTED, FrameStatus.OK]
+    assert counts["contested"] == 2
+
+
+def test_a_frame_just_behind_the_sequence_contests_the_message():
+    """A frame one counter behind the accepted one: the sequence ran ahead of a sender (the
+    frame that moved it may be forged): contested. Far behind (a stale replay) costs only
+    itself."""
+    chk, _ = checker()
+    feed(chk, [1, 2, 3])
+    assert chk.check(frame(12, 0.0085), 0.0085) == FrameStatus.WRONG_SEQUENCE  # 6 behind
+    assert not chk.contested(0.0085)
+    assert chk.check(frame(2, 0.009), 0.009) == FrameStatus.WRONG_SEQUENCE  # 1 behind
+    assert chk.contested(0.009)
+    assert chk.check(frame(4, 0.012), 0.012) == FrameStatus.CONTESTED
+
+
+def test_frames_of_a_wrong_format_do_not_make_the_message_unhealthy():
+    """RTR and FD frames on the identifier are other nodes' frames: counted (``format``), but
+    not in the bad-frame hysteresis, so the genuine frames stay in use. (Before: five of them
+    made the message unhealthy and its genuine frames were dropped.)"""
+    chk, counts = checker(max_bad_frames=3)
+    feed(chk, [1, 2])
+    for k in range(5):
+        t = 0.0081 + k * 1e-4
+        remote = can.Message(timestamp=t, arbitration_id=WHEEL.frame_id, is_extended_id=False,
+                             is_remote_frame=True, dlc=WHEEL.length)
+        fd = can.Message(timestamp=t, arbitration_id=WHEEL.frame_id, is_extended_id=False,
+                         is_fd=True, data=bytes(frame(3).data).ljust(12, b"\0"))
+        assert chk.check(remote, t) == chk.check(fd, t) == FrameStatus.WRONG_FORMAT
+    assert chk.healthy
+    assert chk.check(frame(3, 0.012), 0.012) == FrameStatus.OK
+    assert counts["format"] == 10 and "hysteresis" not in counts
 
 
 def test_jump_is_believed_after_the_confirming_frames():

@@ -59,12 +59,12 @@ def test_every_output_frame_is_valid(report):
     assert report["invalid_outputs"] == 0, (report["invalid_by_reason"], report["examples"])
 
 
-# Targets not met yet (open work, docs/bus.md "Fuzz run"): valid-CRC forgeries on vdyn's input IDs
-# (a correct CRC and a counter one or two ahead: E2E cannot tell them apart) still leave OK
-# corners up to ~0.4 m/s off the clean run, and some windows not recovered within 1 s. strict:
-# when the fix lands these pass and the marker must go.
-OPEN = pytest.mark.xfail(strict=True, reason="valid-CRC forgeries still leave OK corners off "
-                                             "the clean run (target not met yet)")
+# Target not met yet (open work, docs/bus.md "Fuzz run"): no forged value reaches the filter any
+# more (a second sender contests the message), but after a window of contested input the
+# filters report convergence (OK) while up to ~0.07 m/s off the clean run. strict: when the fix
+# lands this passes and the marker must go.
+OPEN = pytest.mark.xfail(strict=True, reason="after contested input, OK corners up to ~0.07 m/s "
+                                             "off the clean run (target not met yet)")
 
 
 @OPEN
@@ -74,7 +74,6 @@ def test_no_ok_corner_cycle_is_off_the_clean_run(report):
     assert report["worst_ok_error_m_s"] <= SMALL.tol, _by_kind(report, "worst_ok_error_m_s")
 
 
-@OPEN
 def test_the_estimates_recover_within_a_second_after_the_garbage(report):
     assert report["not_recovered"] == 0, _by_kind(report, "not_recovered")
     assert report["recovery_s"] <= SMALL.recovery_limit, _by_kind(report, "recovery_s")

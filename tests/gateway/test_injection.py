@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 import zenoh
 from live_conftest import VDYN, child_env, free_port, wait_for
+from vdyn.gateway.checks import CONTEST_HOLD
 from vdyn.gateway.codec import Codec
 from vdyn.gateway.daemon import Gateway
 from vdyn.gateway.processor import FrameProcessor
@@ -153,6 +154,93 @@ def test_genuine_sender_restart_is_accepted_after_the_confirming_frames(stream, 
     assert np.all(st[(t >= restart) & (t < restart + 0.04), 0] != OK)
     assert np.array_equal(st[t >= restart + 0.3], ref[t >= restart + 0.3])
     assert err[t >= restart + 0.3].max() < 0.01             # two samples lost, recovered
+
+
+FORGED_ACCEL = 48.0  # m/s^2: in the DBC range, far from the drive's wheel accelerations
+
+
+def _forged(frames, offset: float, ahead: int):
+    """After (offset > 0) or before (offset < 0) every genuine WHEEL_FL frame in [T0, T1), a
+    forged one: correct E2E CRC, the genuine counter + ``ahead`` (what E2E accepts), Accel
+    FORGED_ACCEL."""
+    out = []
+    for m in frames:
+        out.append(m)
+        if m.arbitration_id == FL_ID and T0 <= m.timestamp < T1:
+            counter = ((m.data[1] & 0x0F) + ahead) % 15
+            out.append(CODEC.encode("WHEEL_FL", {"Accel": FORGED_ACCEL, "DamperDefl": 0.0},
+                                    counter, m.timestamp + offset))
+    return sorted(out, key=lambda m: m.timestamp)
+
+
+def _fed_to_the_bank(frames):
+    """The per-frame results and every (y, valid) the bank was stepped with."""
+    proc = FrameProcessor(Config())
+    proc.warm_up()
+    seen = []
+    step = proc.state.bank.step
+    proc.state.bank.step = lambda y, v, s, x: seen.append((y.copy(), v.copy())) or step(y, v, s, x)
+    out = []
+    for m in frames:
+        out += proc.process([m], m.timestamp)
+    return out + proc.flush(), proc, seen
+
+
+@pytest.mark.parametrize(("offset", "ahead"), [(1e-4, 1), (-5e-5, 0)],
+                         ids=["next-counter-after", "same-counter-before"])
+def test_valid_crc_forgeries_never_reach_the_estimate(stream, clean, offset, ahead):
+    """A second sender on WHEEL_FL for 0.5 s, one forged frame per genuine one in the same
+    cycle, with a counter E2E accepts: after the genuine frame with the next counter (the
+    genuine one is then REPEATED), or just before it with the genuine counter. The frame that
+    E2E took cannot be told from the genuine, so neither is used (two frames for one cycle; the
+    same counter with another payload): the forged accelerations never reach the filter, FL is
+    never OK during the attack, the other corners are the clean run's, and after the attack the
+    genuine sequence is used again within a few cycles. Before (newest frame wins; the accepted
+    counter decides): the forged Accel was fed to the filter in every cycle of the attack."""
+    results, proc, seen = _fed_to_the_bank(_forged(stream.frames, offset, ahead))
+    t, st, ref, err = _compare(results, clean)
+    y = np.array([a for a, _ in seen])
+    valid = np.array([v for _, v in seen])
+    assert not np.any(valid[:, 0, 1] & (np.abs(y[:, 0, 1] - FORGED_ACCEL) < 1e-3))
+    during = (t >= T0 + 0.004) & (t < T1 + 0.012)
+    assert np.all(st[during, 0] != OK)
+    assert np.array_equal(st[:, 1:], ref[:, 1:]) and err[:, 1:].max() < 1e-9
+    used_fl = valid[:, 0, 1] & (t >= T1)
+    assert used_fl.any() and t[used_fl][0] < T1 + 0.03  # the genuine sequence re-acquired
+    assert proc.state.assembler.by_index[0].contests > 0
+    assert proc.stats["rejected"]["contested"] > 0
+    frames = _forged(stream.frames, offset, ahead)  # the same, 2 048 frames per call
+    batched = FrameProcessor(Config())
+    many = []
+    for k in range(0, len(frames), 2048):
+        many += batched.process(frames[k:k + 2048], frames[min(k + 2047, len(frames) - 1)]
+                                .timestamp)
+    many += batched.flush()
+    assert [(r.t, [bytes(f.data) for f in r.frames]) for r in results] == \
+        [(r.t, [bytes(f.data) for f in r.frames]) for r in many]
+
+
+def test_a_forged_frame_after_a_contested_one_in_the_same_cycle_is_not_used(stream):
+    """The hold of a contest ends between the genuine WHEEL_FL frame of a cycle (contested, its
+    data not used) and a forged one with the next counter in the same cycle: the forged frame
+    is the second in-sequence frame for that cycle, so it is not used either (and contests the
+    message again). Without counting the contested frame as the cycle's frame the forged one
+    was the only used frame of the cycle and reached the filter."""
+    fl = [m for m in stream.frames if m.arbitration_id == FL_ID and m.timestamp > T0]
+    hold = CONTEST_HOLD * CODEC.layout("WHEEL_FL").cycle_time
+    g3 = fl[3]
+    te = g3.timestamp - hold + 1e-5  # the contest ends 10 us after g3
+    before = [m for m in fl if m.timestamp < te][-1]
+    other = CODEC.encode("WHEEL_FL", {"Accel": 1.5, "DamperDefl": 0.0},
+                         before.data[1] & 0x0F, te)  # the accepted counter, other data
+    forged = CODEC.encode("WHEEL_FL", {"Accel": FORGED_ACCEL, "DamperDefl": 0.0},
+                          ((g3.data[1] & 0x0F) + 1) % 15, g3.timestamp + 1e-4)
+    frames = sorted([*stream.frames, other, forged], key=lambda m: m.timestamp)
+    _, proc, seen = _fed_to_the_bank(frames)
+    y = np.array([a for a, _ in seen])
+    valid = np.array([v for _, v in seen])
+    assert not np.any(valid[:, 0, 1] & (np.abs(y[:, 0, 1] - FORGED_ACCEL) < 1e-3))
+    assert proc.state.assembler.stats["superseded"] == 1  # the two frames of g3's cycle
 
 
 def _vdyn_fl(t: float, counter: int = 3) -> can.Message:

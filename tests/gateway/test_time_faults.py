@@ -189,3 +189,33 @@ def test_replay_one_and_two_processes_agree_on_wild_stamps(bus, tmp_path):
     assert s1.stats["gap_resets"] == 0 and s1.stats["time_steps"] == 0
     assert s1.stats["cycles"] == s0.stats["cycles"]
     assert one.read_bytes() == two.read_bytes() == ref.read_bytes()
+
+
+def test_a_stall_of_the_input_costs_its_samples_not_a_restart(bus, clean_run):
+    """Live (``follow_now``): the input stalls for 24 ms (a transport or scheduling stall) while
+    the daemon's clock moves on, then the delayed frames come in a burst, behind ``now``. They
+    are late (rule 3), not a step back of the sender's clock: no restart, no filter reset, and
+    a second after the stall the estimates are the offline run's again."""
+    frames = [m for m in clean_run.frames if m.timestamp < 3.0]
+    t0, t1 = 1.5, 1.524
+    proc = bus.make_processor()
+    proc.follow_now = True
+    out, stalled = [], [f for f in frames if t0 <= f.timestamp < t1]
+    for m in [m for m in frames if not t0 <= m.timestamp < t1]:
+        if t1 <= m.timestamp and stalled:
+            now = t0                           # the daemon wakes every ms during the stall
+            while now < t1 + 0.001:
+                out += proc.process([], now)
+                now += 0.001
+            for f in stalled:
+                out += proc.process([f], t1 + 0.001)   # the delayed frames, behind now
+            stalled = []
+        out += proc.process([m], m.timestamp)
+    assert proc.state.assembler.stats["time_steps"] == 0
+    assert not any(bus.codec.decode(r.frames[4])["ResetMask"] for r in out if r.t > 1.0)
+    offline, _ = bus.run_all(frames)
+    ref = {round(r.t, 6): r for r in offline}
+    after = [r for r in out if r.t > 2.6 and round(r.t, 6) in ref]
+    assert len(after) > 50
+    for r in after:
+        assert abs(r.body_vel - ref[round(r.t, 6)].body_vel).max() < 0.02
